@@ -65,6 +65,9 @@ class SlamParams(Params):
         0.01, 0.0, 1.0, "m", "less travel since the keyframe: frame attaches to it"
     )
     stationary_yaw_rad: float = param(0.002, 0.0, 0.1, "rad", "and less turn")
+    stationary_max_frames: int = param(
+        20, 0, 1000, "", "stationary frames attached to one keyframe; later ones only vote colours"
+    )
     odom_xy_std_min_m: float = param(0.005, 1e-4, 1.0, "m", "odometry factor translation noise floor")
     odom_long_std_per_m: float = param(0.01, 0.0, 1.0, "", "odometry longitudinal noise per m travelled")
     odom_lat_std_per_m: float = param(

@@ -267,6 +267,7 @@ class ConeSlam:
         self._huber = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_k)
         self._k = -1
         self._kf_odom: Pose | None = None
+        self._kf_reuses = 0  # stationary frames attached to the last keyframe
         self._kf_travel = 0.0
         self._since_refresh = 0
         # localiser
@@ -640,7 +641,11 @@ class ConeSlam:
         if len(a):
             self._votes[a.lm_idx, colors[a.det_idx]] += np.where(colors[a.det_idx] > 0, prob[a.det_idx], 0.0)
         if self._is_stationary(T_odom_base):
-            self._keyframe(stamp, xy, cov, colors, prob, T_odom_base, corrected, a, reuse=True)
+            # a car waiting in staging sees the same cones at 10 Hz for minutes: past a few frames more
+            # factors on the same keyframe add no information, only iSAM2 cost (it grows with each one)
+            if self._kf_reuses < p.stationary_max_frames:
+                self._kf_reuses += 1
+                self._keyframe(stamp, xy, cov, colors, prob, T_odom_base, corrected, a, reuse=True)
         elif self._is_keyframe(T_odom_base):
             self._keyframe(stamp, xy, cov, colors, prob, T_odom_base, corrected, a, reuse=False)
         elif (
@@ -735,6 +740,7 @@ class ConeSlam:
         if not reuse:
             self._k = k
             self._kf_odom = T_odom_base
+            self._kf_reuses = 0
             st.keyframes += 1
         T_map_base = (est_pose.x(), est_pose.y(), est_pose.theta())
         self.T_map_odom = compose(T_map_base, inverse(T_odom_base))

@@ -210,3 +210,20 @@ def test_skidpad_localises_against_the_known_layout() -> None:
     assert res.pose_rmse() < 0.05
     assert np.hypot(*(res.pose[:, :2] - res.truth[:, :2]).T).max() < 0.15
     assert res.valid.all()
+
+
+def test_waiting_in_staging_does_not_grow_the_graph() -> None:
+    """Minutes at standstill (10 Hz frames of the same cones) stop adding factors after a few frames."""
+    rng = np.random.default_rng(0)
+    cones = np.array([[x, s * 1.5] for x in range(3, 20, 3) for s in (-1, 1)], float)
+    slam = ConeSlam(SlamParams(stationary_max_frames=20), (0.0, 0.0, 0.0))
+    assert slam._isam is not None
+    sizes = []
+    for k in range(300):
+        assert slam.update(_frame(0.1 * k + 0.1, cones + rng.normal(0.0, 0.02, cones.shape)), (0.0, 0.0, 0.0))
+        sizes.append(slam._isam.getFactorsUnsafe().size())
+    assert sizes[-1] == sizes[40] > sizes[0]
+    assert slam.stats.keyframes == 1 and slam.n_landmarks == len(cones)
+    m = slam.cone_map(30.0)
+    d = np.min(np.linalg.norm(m.xy[:, None, :] - cones[None, :, :], axis=2), axis=0)
+    assert d.max() < 0.05
