@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import csv
+import gc
 import json
 import logging
 import math
@@ -194,6 +195,9 @@ async def run_sim_async(settings: Settings, track: Track, mission: Mission, opts
     rt.bus.on(topics.AS_STATUS, lambda _t, m: states.append((m.stamp, m.state.value)) if (not states or states[-1][1] != m.state.value) else None)
     limit = opts.time_limit_s or settings.sim.time_limit_s
     await rt.start()
+    # everything built so far lives for the whole run: keep the cyclic GC from re-scanning it (torch, the
+    # settings, the track) in every full collection; the messages of the run are collected as usual
+    gc.freeze()
     try:
         t = 0.0
         while t < limit:
@@ -206,6 +210,7 @@ async def run_sim_async(settings: Settings, track: Track, mission: Mission, opts
                 break
     finally:
         await rt.stop()
+        gc.unfreeze()
     wall = time.perf_counter() - wall0
     summary = dict(world.judge.summary())
     cone_map = rt.bus.latest(topics.MAP)

@@ -29,13 +29,13 @@ from autonomy.msgs import ASState, ASStatus, ControlCommand, Mission, VehicleInp
 from autonomy.runtime import Node, Runtime
 from autonomy.safety.as_state import ASDecision, ASInputs, ASStateMachine, command_valid, gate_command
 from autonomy.safety.ebs import CheckStep, EbsCheck, SimulatedEbs, ebs_state
-
-STANDSTILL_DEBOUNCE_S = 0.1  # [s] a small speed must last this long to end standstill
 from autonomy.safety.params import SafetyParams
 from autonomy.safety.watchdog import Watchdog, WatchdogFault
 from autonomy.topics import Topic
 
 log = logging.getLogger(__name__)
+
+STANDSTILL_DEBOUNCE_S = 0.1  # [s] a small speed must last this long to end standstill
 
 HEARTBEAT = "can_heartbeat"
 CONTROL_CHANNELS = ("pose", "path", "cones")
@@ -71,6 +71,7 @@ class SafetyNode(Node):
 
     name = "safety"
     order = 48
+    critical = True
     shutdown_stage = 1
 
     def __init__(self, params: SafetyParams | None = None) -> None:

@@ -171,6 +171,7 @@ class SimWorld(Node):
         self._stuck_steer: float | None = None
         self._start_pose = (track.start_xy[0], track.start_xy[1], track.start_yaw)
         self._ebs_official = False
+        self._steer_msg: msgs.SteeringAngle | None = None
         self._build_sensors()
 
     # ----------------------------------------------------------------------------------------- setup
@@ -185,7 +186,6 @@ class SimWorld(Node):
         self.r_imu = _Rate(1.0 / sp.imu.rate_hz)
         self.r_wheels = _Rate(1.0 / sp.wheels.rate_hz)
         self.r_steer = _Rate(1.0 / sp.steering.rate_hz)
-        self.r_vcu = _Rate(0.01)
         self.r_gt = _Rate(1.0 / 50.0)
         self.r_judge = _Rate(0.1)
         self.r_trace = _Rate(1.0 / self.simp.trace_rate_hz)
@@ -209,7 +209,7 @@ class SimWorld(Node):
             self.io = DirectVehicleIO(self.bus)
         t = rt.now()
         self.t = t
-        for r in (self.r_imu, self.r_wheels, self.r_steer, self.r_vcu, self.r_gt, self.r_judge, self.r_trace):
+        for r in (self.r_imu, self.r_wheels, self.r_steer, self.r_gt, self.r_judge, self.r_trace):
             r.next_t = t
         if self.lidar is not None:
             self.r_lidar.next_t = t
@@ -249,8 +249,7 @@ class SimWorld(Node):
         if req is not None:
             self._req = req
             self._on_as_state(t, req.as_state)
-        inputs = self._inputs(t)
-        ebs = self._ebs_should_fire(t, req, inputs)
+        ebs = self._ebs_should_fire(t, req, "res_estop" in self._active_faults)
         if ebs and not self._ebs:
             self._ebs_since = t
             self.judge.on_emergency(t, self.car.x, self.car.y)
@@ -273,7 +272,7 @@ class SimWorld(Node):
         car = self.car
         self.judge.update(t, car.x, car.y, car.yaw, car.speed)
         self._fault_outcomes(t)
-        self._publish_sensors(t, inputs)
+        self._publish_sensors(t)
 
     def _inputs(self, t: float) -> msgs.VehicleInputs:
         manual = self.mission is Mission.MANUAL
@@ -303,8 +302,8 @@ class SimWorld(Node):
         if state is ASState.READY and self._ready_since is None:
             self._ready_since = t
 
-    def _ebs_should_fire(self, t: float, req: ActuatorRequest | None, inputs: msgs.VehicleInputs) -> bool:
-        if inputs.res_estop:
+    def _ebs_should_fire(self, t: float, req: ActuatorRequest | None, res_estop: bool) -> bool:
+        if res_estop:
             return True  # the RES opens the shutdown circuit: hardware path, no software involved
         if req is not None and req.ebs_trigger:
             return True
@@ -365,19 +364,26 @@ class SimWorld(Node):
                 rec.stop_xy = (self.car.x, self.car.y)
 
     # --------------------------------------------------------------------------------------- sensors
-    def _publish_sensors(self, t: float, inputs: msgs.VehicleInputs) -> None:
+    def _publish_sensors(self, t: float) -> None:
         bus, car, delay = self.bus, self.car, self.delay
         io = self.io
         assert io is not None
-        snap = car.state() if (self.r_vcu.due(t) | self.r_imu.due(t)) else None
-        vcu_due, imu_due = self.r_vcu.fired, self.r_imu.fired
-        if vcu_due:
-            wheels = self.wheels.sample(snap, t)
+        # each vehicle sensor at its own rate (config/sensors.yaml); the VCU reports the switches and the
+        # latest steering angle with every wheel-speed sample (over CAN the emulator sends at its cycle)
+        wheels_due = self.r_wheels.due(t)
+        steer_due = self.r_steer.due(t)
+        imu_due = self.r_imu.due(t)
+        snap = car.state() if (wheels_due or steer_due or imu_due) else None
+        if steer_due:
             steer = self.steer_sensor.sample(snap, t)
+            if steer is not None:
+                self._steer_msg = steer
+        if wheels_due:
+            wheels = self.wheels.sample(snap, t)
             if "wheel_speed_freeze" in self._active_faults:
                 wheels = msgs.WheelSpeeds(t, *self._frozen.setdefault("wheels", wheels)[1:])  # type: ignore[misc]
-            if wheels is not None and steer is not None:
-                io.publish_vehicle(t, inputs, wheels, steer)
+            if wheels is not None and self._steer_msg is not None:
+                io.publish_vehicle(t, self._inputs(t), wheels, self._steer_msg)
         if imu_due:
             imu = self.imu.sample(snap, t)
             if imu is not None:
@@ -385,18 +391,17 @@ class SimWorld(Node):
                     f = self._frozen.setdefault("imu", imu)
                     imu = msgs.Imu(t, f.ax_mps2, f.ay_mps2, f.az_mps2, f.wx_radps, f.wy_radps, f.wz_radps)
                 delay.push(t + self.sp.imu.latency_s, (topics.IMU, imu))
-        if self.ideal is not None and self.r_ideal.due(t):
-            if "lidar_dropout" not in self._active_faults:
-                det = self.ideal.detect(car.x, car.y, car.yaw, t)
-                delay.push(t + self.sp.ideal.latency_s, (topics.CONES, det))
-        if self.lidar is not None and self.r_lidar.due(t):
-            if "lidar_dropout" not in self._active_faults:
-                delay.push(t + self.sp.lidar.latency_s, (topics.LIDAR, self.lidar.scan(car.x, car.y, car.yaw, t)))
-        if self.camera is not None and self.r_camera.due(t):
-            if "camera_dropout" not in self._active_faults:
-                img = self.camera.capture(car.x, car.y, car.yaw, t)
-                if img is not None:
-                    delay.push(t + self.sp.camera.latency_s, (topics.CAMERA, img))
+        # a sensor's rate ticks on through a dropout (``due`` first), it just delivers nothing
+        faults = self._active_faults
+        if self.ideal is not None and self.r_ideal.due(t) and "lidar_dropout" not in faults:
+            det = self.ideal.detect(car.x, car.y, car.yaw, t)
+            delay.push(t + self.sp.ideal.latency_s, (topics.CONES, det))
+        if self.lidar is not None and self.r_lidar.due(t) and "lidar_dropout" not in faults:
+            delay.push(t + self.sp.lidar.latency_s, (topics.LIDAR, self.lidar.scan(car.x, car.y, car.yaw, t)))
+        if self.camera is not None and self.r_camera.due(t) and "camera_dropout" not in faults:
+            img = self.camera.capture(car.x, car.y, car.yaw, t)
+            if img is not None:
+                delay.push(t + self.sp.camera.latency_s, (topics.CAMERA, img))
         for topic, msg in delay.pop_ready(t):
             bus.publish(topic, msg)
         if self.r_gt.due(t):

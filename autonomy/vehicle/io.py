@@ -14,6 +14,7 @@ Both also play the VCU's own watchdog: once the AI has sent a request, a silence
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -75,6 +76,7 @@ class DirectVehicleIO:
         self.params = params or CanParams()
         self._comms_lost = False
         self._closed = False
+        self._steer_stamp = -math.inf
 
     def publish_vehicle(
         self, now: float, inputs: VehicleInputs, wheels: WheelSpeeds, steering: SteeringAngle
@@ -83,7 +85,9 @@ class DirectVehicleIO:
             return
         self.bus.publish(topics.VEHICLE_INPUTS, inputs)
         self.bus.publish(topics.WHEELS, wheels)
-        self.bus.publish(topics.STEERING, steering)
+        if steering.stamp != self._steer_stamp:  # the steering sensor runs slower than the wheel speeds
+            self._steer_stamp = steering.stamp
+            self.bus.publish(topics.STEERING, steering)
         if not inputs.asms_on:
             self._comms_lost = False
 
