@@ -5,19 +5,22 @@ Prints, on a real track (default pacsim/FSG21):
     (ray-cast LiDAR at 10 Hz, rendered camera at 20 Hz), the car driven along the centreline;
   * the whole closed loop (`fsd sim` autocross) with ideal perception and with full perception.
 
-    python3 bench/bench_sim.py [--track pacsim/FSG21.yaml] [--seconds 20]
+    python3 bench/bench_sim.py [--track pacsim/FSG21.yaml] [--seconds 20] [--repeat 3] [--no-closed-loop]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
+import math
+import statistics
 import time
 
 from autonomy.cli import resolve_track
 from autonomy.config import load_settings
-from autonomy.msgs import ControlCommand, Mission
-from autonomy.runtime import Node, Runtime
+from autonomy.msgs import Mission
+from autonomy.runtime import Runtime
 from autonomy.sim.track import load_track
 from autonomy.sim.world import SimWorld, WorldOptions
 from autonomy.stack import SimOptions, run_sim
@@ -25,23 +28,32 @@ from autonomy.vehicle.io import ActuatorRequest
 
 
 class _Follower:
-    """A VehicleIO that drives the centreline with ground truth (only to load the world realistically)."""
+    """A VehicleIO that drives the centreline with ground truth (only to load the world realistically).
+
+    The nearest centreline point is tracked in a window around the last one, so the follower itself costs
+    little next to the world it loads.
+    """
 
     def __init__(self, world: SimWorld) -> None:
         self.world = world
+        self._i = 0
 
     def publish_vehicle(self, now, inputs, wheels, steering) -> None:  # noqa: ANN001
         pass
 
     def actuators(self, now: float) -> ActuatorRequest:
-        import math
-
-        import numpy as np
-
         car, cl = self.world.car, self.world.track.centerline
-        i = int(np.argmin(np.hypot(cl[:, 0] - car.x, cl[:, 1] - car.y)))
-        tx, ty = cl[(i + 12) % len(cl)]
-        ang = math.atan2(ty - car.y, tx - car.x) - car.yaw
+        n = len(cl)
+        x, y = car.x, car.y
+        best, bi = math.inf, self._i
+        for k in range(-3, 12):
+            j = (self._i + k) % n
+            d = (cl[j, 0] - x) ** 2 + (cl[j, 1] - y) ** 2
+            if d < best:
+                best, bi = d, j
+        self._i = bi
+        tx, ty = cl[(bi + 12) % n]
+        ang = math.atan2(ty - y, tx - x) - car.yaw
         ang = math.atan2(math.sin(ang), math.cos(ang))
         torque = 300.0 if car.speed < 8.0 else 0.0
         return ActuatorRequest(now, 1.2 * ang, torque, 0.0, False, None)
@@ -51,15 +63,19 @@ class _Follower:
 
 
 def world_rtf(settings, track, perception: str, seconds: float) -> float:
+    """Sim seconds per wall second of the world alone, the car following the centreline."""
+
     async def run() -> float:
         rt = Runtime()
         world = SimWorld(track, settings, Mission.AUTOCROSS, 1, options=WorldOptions(perception=perception))
         world.io = _Follower(world)
         rt.add(world)
         await rt.start()
+        gc.freeze()  # as run_sim does
         t0 = time.perf_counter()
         rt.run_until(seconds)
         wall = time.perf_counter() - t0
+        gc.unfreeze()
         await rt.stop()
         return seconds / wall
 
@@ -70,15 +86,19 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--track", default="pacsim/FSG21.yaml")
     ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--repeat", type=int, default=3, help="world measurements per mode (median printed)")
     ap.add_argument("--no-closed-loop", action="store_true")
     args = ap.parse_args()
     settings = load_settings()
     track = load_track(resolve_track(args.track))
     print(f"track {track.name}, {args.seconds:.0f} sim s per world measurement")
-    print(
-        f"world, ideal perception:      {world_rtf(settings, track, 'ideal', args.seconds):7.1f}x real time"
-    )
-    print(f"world, full sensor sim:       {world_rtf(settings, track, 'full', args.seconds):7.1f}x real time")
+    for perception in ("ideal", "full"):
+        runs = sorted(world_rtf(settings, track, perception, args.seconds) for _ in range(args.repeat))
+        print(
+            f"world, {'ideal perception' if perception == 'ideal' else 'full sensor sim'}: "
+            f"{statistics.median(runs):7.1f}x real time (median of {args.repeat}; min {runs[0]:.1f}, "
+            f"max {runs[-1]:.1f}; target {'50' if perception == 'ideal' else '5'}x)"
+        )
     if args.no_closed_loop:
         return
     for perception in ("ideal", "full"):
