@@ -30,6 +30,7 @@ from autonomy.runtime import Node, Runtime
 from autonomy.safety.as_state import ASDecision, ASInputs, ASStateMachine, command_valid, gate_command
 from autonomy.safety.ebs import CheckStep, EbsCheck, SimulatedEbs, ebs_state
 from autonomy.safety.params import SafetyParams
+from autonomy.safety.plausibility import FrozenSignal, SteeringMonitor
 from autonomy.safety.watchdog import Watchdog, WatchdogFault
 from autonomy.topics import Topic
 
@@ -94,6 +95,11 @@ class SafetyNode(Node):
             }
         )
         self.ebs_check = EbsCheck(p.ebs_check)
+        self.steering = SteeringMonitor(p.plausibility)
+        self._frozen = {
+            "imu": FrozenSignal(p.plausibility.frozen_s),
+            "wheel_speed": FrozenSignal(p.plausibility.frozen_s),
+        }
         self.ebs_sim = SimulatedEbs(p.ebs_check)
         self.faults: tuple[str, ...] = ()
         self.fault_latencies: list[FaultLatency] = []
@@ -206,6 +212,7 @@ class SafetyNode(Node):
         ms = bus.latest(topics.MISSION_STATUS)
         standstill = self._standstill(now)
         self._was_standstill = standstill
+        actuator_faults = self._actuator_faults(now, prev)
         if vi is None:
             inputs = ASInputs(t=now, standstill=standstill)
             self.ebs_check.reset()
@@ -226,7 +233,7 @@ class SafetyNode(Node):
                     ms is not None and ms.finished and (ms.mission is None or ms.mission == vi.mission)
                 ),
                 standstill=standstill,
-                faults=tuple(f.name for f in ebs_faults),
+                faults=tuple(f.name for f in ebs_faults) + actuator_faults,
                 go_blockers=tuple(f.name for f in blockers),
             )
             if vi.res_estop and self._estop_since is None:
@@ -239,10 +246,41 @@ class SafetyNode(Node):
         if dec.ebs_activated and not was_activated:
             self._record_latency(now, ebs_faults, inputs)
         names = [f.name for f in report.faults]
+        names.extend(actuator_faults)
         if vi is not None and vi.res_estop:
             names.append("res_estop")
         self.faults = tuple(names)
         self._publish(now, dec, vi)
+
+    def _actuator_faults(self, now: float, state: ASState) -> tuple[str, ...]:
+        """Plausibility faults: frozen IMU or wheel speeds, and, in AS Driving, a steering actuator that does
+        not follow the command (the actuators are off otherwise)."""
+        bus, pp = self.bus, self.params.plausibility
+        if not pp.enabled:
+            return ()
+        out: list[str] = []
+        imu = bus.latest(topics.IMU)
+        if imu is not None and self._frozen["imu"].update(
+            imu.stamp, (imu.ax_mps2, imu.ay_mps2, imu.az_mps2, imu.wx_radps, imu.wy_radps, imu.wz_radps)
+        ):
+            out.append("imu_frozen")
+        wh = bus.latest(topics.WHEELS)
+        if wh is not None:
+            rpm = (wh.rpm_fl, wh.rpm_fr, wh.rpm_rl, wh.rpm_rr)
+            if self._frozen["wheel_speed"].update(wh.stamp, rpm, exempt=not any(rpm)):
+                out.append("wheel_speed_frozen")
+        mon = self.steering
+        if state is not ASState.DRIVING:
+            mon.reset()
+        else:
+            st = bus.fresh(topics.STEERING, now)
+            if mon.step(now, st.steer_rad if st is not None else None):
+                out.append("steering_actuator")
+        for name in out:
+            if name not in self.faults:
+                detail = f": {mon.error_rad:.3f} rad off the command" if name == "steering_actuator" else ""
+                log.error("t=%.3f plausibility fault %s%s", now, name, detail)
+        return tuple(out)
 
     def _run_check(self, now: float, vi: VehicleInputs) -> bool:
         """Run the initial EBS check while a mission is selected with the ASMS on; True once it passed."""
@@ -299,6 +337,8 @@ class SafetyNode(Node):
             last_steer_rad=self._last_steer,
         )
         self._last_steer = safe.steer_rad
+        if dec.state is ASState.DRIVING:
+            self.steering.command(now, safe.steer_rad)
         bus.publish(topics.CMD_SAFE, safe)
         bus.publish(topics.AS_STATUS, self._status(now, dec, vi))
 

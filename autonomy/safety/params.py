@@ -32,6 +32,17 @@ class EbsCheckParams(Params):
     hydraulic_tau_s: float = param(0.03, 0.001, 1.0, "s", "simulated caliper pressure time constant")
 
 
+class PlausibilityParams(Params):
+    """Steering actuator plausibility (measured angle against a model of the healthy rack), frozen sensors."""
+
+    enabled: bool = True
+    frozen_s: float = param(0.1, 0.02, 2.0, "s", "identical IMU / wheel-speed samples this long: frozen")
+    dead_time_s: float = param(0.03, 0.0, 0.5, "s", "command to rack dead time of the healthy actuator")
+    rate_radps: float = param(1.5, 0.1, 10.0, "rad/s", "road-wheel angle rate of the healthy actuator")
+    tolerance_rad: float = param(0.06, 0.005, 0.5, "rad", "allowed |measured - expected| angle")
+    fault_s: float = param(0.3, 0.02, 5.0, "s", "how long the error must last to be a fault")
+
+
 class SafetyParams(Params):
     period_s: float = param(0.01, 0.005, 0.01, "s", "safety node period (100 to 200 Hz)")
     standstill_mps: float = param(0.1, 0.0, 1.0, "m/s", "speed under which the car is at standstill")
@@ -44,3 +55,4 @@ class SafetyParams(Params):
     buzzer_s: float = param(9.0, 8.0, 10.0, "s", "emergency buzzer duration")
     watchdog: WatchdogParams = WatchdogParams()
     ebs_check: EbsCheckParams = EbsCheckParams()
+    plausibility: PlausibilityParams = PlausibilityParams()

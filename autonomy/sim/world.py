@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from autonomy import msgs, topics
-from autonomy.msgs import ASState, EBSState, Mission
+from autonomy.msgs import ASState, Mission
 from autonomy.runtime import Node
 from autonomy.sim.dynamics import VehicleSim
 from autonomy.sim.judge import Judge
@@ -345,10 +345,9 @@ class SimWorld(Node):
             if rec.spec.kind not in self._active_faults:
                 continue
             if rec.reaction_s is None:
+                # the EBS that holds a finished car (AS Finished) is no reaction to the fault
                 emergency = self._ebs or (
-                    st is not None
-                    and st.stamp >= rec.spec.at_s
-                    and (st.ebs is EBSState.TRIGGERED or st.state is ASState.EMERGENCY)
+                    st is not None and st.stamp >= rec.spec.at_s and st.state is ASState.EMERGENCY
                 )
                 degraded = st is not None and st.stamp >= rec.spec.at_s and any(
                     rec.spec.kind.split("_")[0] in f for f in st.faults

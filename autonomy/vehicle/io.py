@@ -77,11 +77,18 @@ class DirectVehicleIO:
         self._comms_lost = False
         self._closed = False
         self._steer_stamp = -math.inf
+        self._silent = False
+
+    def silence(self, on: bool = True) -> None:
+        """Stop (or resume) reporting the vehicle: what a dead CAN link looks like to the AI."""
+        if on != self._silent:
+            log.warning("vehicle I/O: %s", "silenced" if on else "reporting again")
+        self._silent = on
 
     def publish_vehicle(
         self, now: float, inputs: VehicleInputs, wheels: WheelSpeeds, steering: SteeringAngle
     ) -> None:
-        if self._closed:
+        if self._closed or self._silent:
             return
         self.bus.publish(topics.VEHICLE_INPUTS, inputs)
         self.bus.publish(topics.WHEELS, wheels)
