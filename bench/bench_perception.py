@@ -1,6 +1,7 @@
 """Perception benchmark: LiDAR and camera cost, and quality on simulated drives over the real tracks.
 
-Run: ``python3 bench/bench_perception.py [--step 1.0] [--tracks FILE...] [--appearance default|random]``.
+Run: ``python3 bench/bench_perception.py [--step 1.0] [--tracks FILE...] [--appearance default|random]
+[--ground plane|patchworkpp]``.
 
 For each real track (every file under ../shared/tracks unless ``--tracks``), the car pose follows the
 centreline, one sample every ``--step`` metres: a LiDAR scan (the default sensor, ~50 k points) and a camera
@@ -77,7 +78,19 @@ class Tally:
         self.occluded = 0
 
     def add(self, other: Tally) -> None:
-        for k in ("tp", "fn", "fp", "col_ok", "col_n", "colv_ok", "colv_n", "box_hit", "box_n", "frames", "occluded"):
+        for k in (
+            "tp",
+            "fn",
+            "fp",
+            "col_ok",
+            "col_n",
+            "colv_ok",
+            "colv_n",
+            "box_hit",
+            "box_n",
+            "frames",
+            "occluded",
+        ):
             setattr(self, k, getattr(self, k) + getattr(other, k))
         self.err += other.err
 
@@ -173,7 +186,9 @@ def run_track(
     return tally
 
 
-def visible_cones(points: np.ndarray, pose: tuple[float, ...], gt_base: np.ndarray, min_returns: int = 3) -> np.ndarray:
+def visible_cones(
+    points: np.ndarray, pose: tuple[float, ...], gt_base: np.ndarray, min_returns: int = 3
+) -> np.ndarray:
     """(N,) bool: the scan has at least ``min_returns`` returns on each true cone (not hidden behind others)."""
     T = pose_matrix(pose)
     pb = points[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
@@ -196,8 +211,17 @@ def main() -> int:
     ap.add_argument("--tracks", nargs="*", help="track files (default: every real track)")
     ap.add_argument("--appearance", choices=["default", "random"], default="default")
     ap.add_argument("--weights", help="detector weights (default: the shipped model)")
+    ap.add_argument(
+        "--ground",
+        choices=["plane", "patchworkpp"],
+        help="ground removal of the drives (default: as configured)",
+    )
     args = ap.parse_args()
     pp, sp = PerceptionParams(), SensorsParams()
+    default_ground = pp.lidar.ground_method
+    if args.ground:
+        pp = pp.model_copy(update={"lidar": pp.lidar.model_copy(update={"ground_method": args.ground})})
+    print(f"LiDAR ground removal of the drives: {pp.lidar.ground_method}")
     detector = ConeDetector(pp.camera, args.weights)
     files = [Path(t) for t in args.tracks] if args.tracks else track_files()
     times: dict[str, list[float]] = {"lidar": [], "camera": [], "fusion": []}
@@ -215,12 +239,12 @@ def main() -> int:
     print(
         "targets: recall >= 0.95, precision >= 0.98 (LiDAR, 20 m), median error <= 0.10 m, colour >= 0.97 (15 m)"
     )
-    # cost, the plane ground (default) against Patchwork++ on the same scans
+    # cost, the plane ground against Patchwork++ on the same scans
     track = load_track(files[0])
     lsim = LidarSim(sp.lidar, track.cones_xy, track.colors, seed=2)
     scans = [lsim.scan(x, y, yaw, 0.0).points for x, y, yaw in poses(track.centerline, 2.0)[:60]]
     pw = LidarConeDetector(pp.lidar.model_copy(update={"ground_method": "patchworkpp"}), sp.lidar)
-    plane = LidarConeDetector(pp.lidar, sp.lidar)
+    plane = LidarConeDetector(pp.lidar.model_copy(update={"ground_method": "plane"}), sp.lidar)
     t_plane, t_pw, g_plane, g_pw = [], [], [], []
     for s in scans:
         t0 = time.perf_counter()
@@ -236,9 +260,10 @@ def main() -> int:
         f"{np.mean([len(s) for s in scans]):.0f} points per scan)"
     )
     print(stats("lidar (drives above)", times["lidar"], "target mean <= 15, p99 <= 25"))
-    print(stats("lidar, plane ground", t_plane, "default"))
+    role = {m: "default" if m == default_ground else "selectable" for m in ("plane", "patchworkpp")}
+    print(stats("lidar, plane ground", t_plane, role["plane"]))
     print(stats("  of which ground", g_plane, ""))
-    print(stats("lidar, Patchwork++ ground", t_pw, "selectable"))
+    print(stats("lidar, Patchwork++ ground", t_pw, role["patchworkpp"]))
     print(stats("  of which ground", g_pw, ""))
     print(stats("camera detector 960x600", times["camera"], "target <= 30"))
     print(stats("fusion", times["fusion"], ""))

@@ -2,10 +2,10 @@
 # The estimation section takes its defaults from autonomy/estimation/params.py.
 perception:
   period_s: 0.05
-  lidar: {roi_x_min_m: 0.5, roi_x_max_m: 30.0, roi_y_abs_m: 15.0, roi_z_max_m: 1.0, roi_z_min_m: -1.0, ground_method: plane,
+  lidar: {roi_x_min_m: 0.5, roi_x_max_m: 30.0, roi_y_abs_m: 15.0, roi_z_max_m: 1.0, roi_z_min_m: -1.0, ground_method: patchworkpp,
     plane_band_m: 0.12, plane_iterations: 3, plane_inlier_m: 0.05, plane_subsample: 4, plane_max_tilt_rad: 0.15,
     grid_cell_m: 2.0, grid_min_points: 8, min_height_m: 0.035, max_height_m: 0.8, patchwork_th_dist_m: 0.05, patchwork_th_seeds_m: 0.08,
-    patchwork_min_range_m: 0.5, cluster_radius_m: 0.2, split_max_width_m: 1.0, split_spacing_m: 0.25, min_points: 3,
+    patchwork_min_range_m: 0.5, patchwork_decimation: 4, cluster_radius_m: 0.2, split_max_width_m: 1.0, split_spacing_m: 0.25, min_points: 3,
     min_cone_height_m: 0.12, max_cone_height_m: 0.62, max_cone_width_m: 0.42, min_expected_fraction: 0.2, max_expected_factor: 3.0,
     big_cone_height_m: 0.42, range_std_m: 0.03, range_std_per_m: 0.002, bearing_std_rad: 0.003}
   camera: {weights: '', input_width: 480, score_threshold: 0.3, max_detections: 100, threads: 2, min_box_height_px: 4.0}

@@ -8,14 +8,17 @@ Pipeline of :meth:`LidarConeDetector.detect`, for one scan (points in the sensor
    roi_z_max_m`` (base_link, z up from the nominal ground).
 3. Ground removal, ``ground_method``:
 
-   * ``plane`` (default): a robust least-squares plane ``z = a x + b y + c`` fitted to the points near
-     ``z = 0`` (every ``plane_subsample``-th, refitted ``plane_iterations`` times on the points within
-     ``plane_inlier_m``), then a per-cell height correction on a ``grid_cell_m`` grid (mean residual of the
-     ground inliers of the cell), so gentle slopes and crowns stay ground. About 1 ms per scan.
-   * ``patchworkpp``: Patchwork++ (``pypatchworkpp``, concentric-zone region-wise plane fits) with its
-     ``sensor_height`` set to the mount height (0.45 m, a low FS mount) and thresholds scaled down for
-     cones; heights are then taken above a plane fitted to its ground points. 35 to 50 ms per scan of the
-     default sensor on the 2-core target, over the 15 ms budget, so it is selectable but not the default.
+   * ``patchworkpp`` (default): Patchwork++ (``pypatchworkpp``, concentric-zone region-wise plane fits)
+     with its ``sensor_height`` set to the mount height (0.45 m, a low FS mount) and thresholds scaled down
+     for cones, run on every ``patchwork_decimation``-th point (4: ~12 k points, still denser than a 64-beam
+     sensor); its ground points give a plane plus a per-cell height correction, and every point of the scan
+     is cut by its height above that local ground. About 4 ms of the pipeline's 8 ms per scan of the
+     default sensor on the 2-core target (all 50 k points through Patchwork++: ~17 ms).
+   * ``plane``: a robust least-squares plane ``z = a x + b y + c`` fitted to the points near ``z = 0``
+     (every ``plane_subsample``-th, refitted ``plane_iterations`` times on the points within
+     ``plane_inlier_m``), then the same per-cell height correction on a ``grid_cell_m`` grid (mean residual
+     of the ground inliers of the cell), so gentle slopes and crowns stay ground. About 1.5 ms per scan; the
+     same quality on the flat real tracks (bench/bench_perception.py), less robust on slopes and kerbs.
 
    Points between ``min_height_m`` and ``max_height_m`` above the ground are kept.
 4. Clustering: the kept points are binned on an x-y occupancy grid of ``cluster_radius_m / 2`` cells and
@@ -42,6 +45,8 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -355,8 +360,13 @@ class LidarConeDetector:
         keep = (h > p.min_height_m) & (h < p.max_height_m)
         return keep, h
 
-    def _grid_correction(self, x: np.ndarray, y: np.ndarray, h: np.ndarray) -> np.ndarray:
-        """Subtract each grid cell's mean ground residual (cells with enough ground inliers only)."""
+    def _grid_correction(
+        self, x: np.ndarray, y: np.ndarray, h: np.ndarray, ground: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Subtract each grid cell's mean ground residual (cells with enough ground points only).
+
+        ``ground``: which points are ground (default: those within ``plane_inlier_m`` of the plane).
+        """
         p = self.params
         c = p.grid_cell_m
         nx = int(math.ceil((p.roi_x_max_m - p.roi_x_min_m) / c)) + 1
@@ -364,7 +374,7 @@ class LidarConeDetector:
         ix = np.clip(((x - p.roi_x_min_m) / c).astype(np.int64), 0, nx - 1)
         iy = np.clip(((y + p.roi_y_abs_m) / c).astype(np.int64), 0, ny - 1)
         cell = ix * ny + iy
-        g = np.abs(h) < p.plane_inlier_m
+        g = np.abs(h) < p.plane_inlier_m if ground is None else ground
         cnt = np.bincount(cell[g], minlength=nx * ny)
         s = np.bincount(cell[g], weights=h[g], minlength=nx * ny)
         off = np.where(cnt >= p.grid_min_points, s / np.maximum(cnt, 1), 0.0).astype(np.float32)
@@ -387,27 +397,48 @@ class LidarConeDetector:
         pw.uprightness_thr = 0.9  # race tracks are flat: a patch tilted > 26 deg is not ground
         pw.enable_RNR = False  # reflected-noise removal needs intensities calibrated like an Ouster's
         pw.verbose = False
-        return pypatchworkpp.patchworkpp(pw)
+        # its constructor prints a banner to the C stdout, which would corrupt `--json -` output
+        sys.stdout.flush()
+        saved = os.dup(1)
+        try:
+            with open(os.devnull, "wb") as null:
+                os.dup2(null.fileno(), 1)
+                return pypatchworkpp.patchworkpp(pw)
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
 
     def _ground_patchwork(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Patchwork++ ground segmentation; heights above a plane fitted to its ground points."""
+        """Patchwork++ ground segmentation; heights above the local ground its ground points give.
+
+        Patchwork++ runs on every ``patchwork_decimation``-th point (a 0.2 deg scan decimated by 4 is still
+        denser than a 64-beam sensor); the ground points it finds give a plane plus the per-cell correction,
+        and every point of the scan is then cut by its height above that ground. With decimation 1 the
+        non-ground label of Patchwork++ is also required.
+        """
         p = self.params
         pb = np.column_stack((x, y, z))
         level = pb - np.array([self._t[0], self._t[1], self._t[2]], np.float32)  # sensor origin, base axes
         pw = self._patchwork
         assert pw is not None
-        pw.estimateGround(level)
-        ground_idx = pw.getGroundIndices().reshape(-1)
-        non_idx = pw.getNongroundIndices().reshape(-1)
+        dec = p.patchwork_decimation
+        pw.estimateGround(np.ascontiguousarray(level[::dec]) if dec > 1 else level)
+        ground_idx = pw.getGroundIndices().reshape(-1).astype(np.int64) * dec
         coef = (0.0, 0.0, 0.0)
-        gi = ground_idx[:: p.plane_subsample]
+        gi = ground_idx[:: max(1, p.plane_subsample // dec)]
         fit = _fit_plane(pb[gi, 0].astype(np.float64), pb[gi, 1].astype(np.float64), pb[gi, 2].astype(np.float64))
         if fit is not None and math.hypot(fit[0], fit[1]) <= math.tan(p.plane_max_tilt_rad):
             coef = fit
         h = pb[:, 2] - (np.float32(coef[0]) * pb[:, 0] + np.float32(coef[1]) * pb[:, 1] + np.float32(coef[2]))
-        keep = np.zeros(pb.shape[0], bool)
-        keep[non_idx] = True
-        keep &= (h > p.min_height_m) & (h < p.max_height_m)
+        if p.grid_cell_m > 0.0:
+            ground = np.zeros(pb.shape[0], bool)
+            ground[ground_idx] = True
+            h = self._grid_correction(x, y, h, ground & (np.abs(h) < p.plane_inlier_m))
+        keep = (h > p.min_height_m) & (h < p.max_height_m)
+        if dec == 1:
+            non = np.zeros(pb.shape[0], bool)
+            non[pw.getNongroundIndices().reshape(-1)] = True
+            keep &= non
         return keep, h
 
     # ------------------------------------------------------------------------------------ clusters

@@ -23,7 +23,7 @@ class LidarConeParams(Params):
     roi_z_max_m: float = param(1.0, 0.2, 5.0, "m", "points higher than this above the ground plane z=0 dropped")
     roi_z_min_m: float = param(-1.0, -5.0, 0.0, "m", "points lower than this dropped (multipath, noise)")
     # ground removal
-    ground_method: Literal["plane", "patchworkpp"] = "plane"
+    ground_method: Literal["plane", "patchworkpp"] = "patchworkpp"
     plane_band_m: float = param(0.12, 0.01, 1.0, "m", "first plane fit: points within this of z=0")
     plane_iterations: int = param(3, 1, 10, "", "robust plane refits")
     plane_inlier_m: float = param(0.05, 0.005, 0.5, "m", "refit on points within this of the last plane")
@@ -36,6 +36,7 @@ class LidarConeParams(Params):
     patchwork_th_dist_m: float = param(0.05, 0.005, 0.5, "m", "Patchwork++ plane distance threshold")
     patchwork_th_seeds_m: float = param(0.08, 0.005, 0.5, "m", "Patchwork++ seed threshold")
     patchwork_min_range_m: float = param(0.5, 0.0, 10.0, "m", "Patchwork++ minimum range")
+    patchwork_decimation: int = param(4, 1, 16, "", "Patchwork++ segments every n-th point of the scan")
     # clustering
     cluster_radius_m: float = param(0.2, 0.02, 1.0, "m", "points closer than this (x-y) join one cluster")
     split_max_width_m: float = param(1.0, 0.1, 5.0, "m", "cone-high clusters up to this wide are split into cones")
