@@ -2,12 +2,14 @@
 
 The lifespan starts the session's autonomy runtime (on the application's event loop), the telemetry
 broadcaster and, if given, the viser 3D view; at shutdown it stops them in reverse order (the runtime's
-staged shutdown sends the safe stop). OpenAPI documentation is at ``/docs``.
+staged shutdown sends the safe stop). While it runs, the interpreter's thread switch interval is
+:data:`SWITCH_INTERVAL_S`. OpenAPI documentation is at ``/docs``.
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -26,6 +28,9 @@ from backend.telemetry import Broadcaster
 log = logging.getLogger(__name__)
 
 FRONTEND_DIR = Path(__file__).resolve().parent.parent / "frontend"
+SWITCH_INTERVAL_S = 0.001
+"""While the app runs, a thread (viser's drawing, the sync endpoints' pool) holds the GIL at most this long
+when the event loop wants it [s] (Python's default is 5 ms, a quarter of a control period)."""
 
 
 def create_app(
@@ -51,19 +56,24 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        await session.start()
-        broadcaster.start()
-        if viz is not None:
-            import asyncio
-
-            viz.start(asyncio.get_running_loop())
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch_interval, SWITCH_INTERVAL_S))
         try:
-            yield
-        finally:
+            await session.start()
+            broadcaster.start()
             if viz is not None:
-                viz.stop()
-            await broadcaster.stop()
-            await session.stop()
+                import asyncio
+
+                viz.start(asyncio.get_running_loop())
+            try:
+                yield
+            finally:
+                if viz is not None:
+                    viz.stop()
+                await broadcaster.stop()
+                await session.stop()
+        finally:
+            sys.setswitchinterval(switch_interval)
 
     app = FastAPI(
         title="FSD pit wall",

@@ -15,6 +15,9 @@ Changes of mission or track rebuild the runtime and are refused unless the AS is
 run (a mission the track does not fit) is refused before anything stops. If a new runtime fails to start,
 the session reports it (``/api/health``, 503 on the simulation buttons) and ``reset`` tries again.
 
+Before each runtime starts, the heap is collected and frozen (:func:`freeze_heap`): the garbage
+collector's full collections then no longer stall the control loop.
+
 Parameter edits are validated against the whole settings tree (:meth:`Settings.updated`, tunable
 parameters only) and then applied in one synchronous call on the runtime's event loop, so every node sees
 either all of an edit or none of it, from its next cycle on. Nodes hold references to their settings
@@ -27,6 +30,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import logging
 import math
 import os
@@ -44,7 +48,7 @@ from autonomy import msgs, topics
 from autonomy.clock import WallClock
 from autonomy.config import ConfigError, Settings, field_info, flatten, unflatten
 from autonomy.msgs import ASState, Mission
-from autonomy.runtime import Lifecycle, Node, Runtime
+from autonomy.runtime import WALL_SCHEDULER_TASK, Lifecycle, Node, Runtime
 from autonomy.sim.track import Track, load_track
 from autonomy.sim.world import SimWorld
 from autonomy.vehicle.io import ActuatorRequest, DirectVehicleIO, VehicleIO
@@ -56,6 +60,10 @@ TS_DELAY_S = 0.5
 SETTLE_LAG_S = 0.02
 """A fresh simulation counts as booted once its world is within this of the clock [s] (plus one step)."""
 SETTLE_TIMEOUT_S = 5.0
+TICKER_GUARD_S = 0.001
+"""A :class:`PhasedTicker` ticks this much [s] (wall) after the phase the runtime hands out: it wakes on its
+own timer, not through the runtime's scheduler, and timers fire up to a millisecond off, so the extra
+guard keeps it behind a critical tick whose wake came late."""
 GO_MARGIN_S = 0.25
 """The crew presses go this long after the AS allows it (``safety.ready_to_go_s`` in AS Ready) [s]."""
 TRACK_SUFFIXES = (".yaml", ".yml", ".csv")
@@ -158,6 +166,16 @@ class AsmsSwitch:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.inner, name)
+
+
+def freeze_heap() -> None:
+    """Collect the garbage (of the run before) and move every object alive now out of the cyclic garbage
+    collector's sight (:func:`gc.freeze`), so that its full collections, which would walk the whole heap
+    (some 100 000 objects, tens of milliseconds) and stall the control loop, only walk what the run
+    allocates from now on. Called before each runtime starts; :meth:`Session.stop` unfreezes."""
+    gc.unfreeze()
+    gc.collect()
+    gc.freeze()
 
 
 def step_whole(world: SimWorld) -> None:
@@ -490,8 +508,10 @@ class Session:
             self._ami_task = None
         async with self._lock:
             await self._stop_run()
+        gc.unfreeze()
 
     async def _start_run(self, run: Run) -> None:
+        freeze_heap()
         try:
             await run.rt.start()
         except BaseException:
@@ -910,5 +930,60 @@ class Session:
             return "error" if self.error else "starting"
         if rt.state is not Lifecycle.RUNNING:
             return "starting" if rt.state in (Lifecycle.CREATED, Lifecycle.STARTING) else "error"
-        dead = [n.name for n in rt.nodes if n.period_s > 0 and f"node:{n.name}" not in rt.tasks]
+        periodic = [n.name for n in rt.nodes if n.period_s > 0]
+        dead = [name for name in periodic if f"node:{name}" not in rt.tasks]
+        if periodic and isinstance(rt.clock, WallClock) and WALL_SCHEDULER_TASK not in rt.tasks:
+            dead.append(WALL_SCHEDULER_TASK)
         return "degraded" if dead or rt.errors else "ok"
+
+
+class PhasedTicker:
+    """The sleep between the ticks of a periodic pit-wall task (telemetry broadcast, 3D view feeder).
+
+    While the session's runtime runs on the wall clock, the ticks fall on its common grid at a phase it
+    hands out (:meth:`Runtime.quiet_phase`, plus :data:`TICKER_GUARD_S`): never at the instants of the control loop and the safety
+    gate, and in a frame the slow nodes leave free; a late tick is followed by the next instant at least
+    half a period later (no burst). Without a running runtime the ticks run free at the period.
+
+    Args:
+        session: the session whose runtime sets the grid.
+        period_s: the period in wall seconds (> 0).
+
+    Attributes:
+        phase_s: the phase on the current runtime's grid [s] (clock seconds).
+        phased: whether the last tick was on the runtime's grid.
+    """
+
+    def __init__(self, session: Session, period_s: float) -> None:
+        if not period_s > 0:
+            raise ValueError(f"period must be > 0, got {period_s}")
+        self.session = session
+        self.period_s = float(period_s)
+        self.phase_s = 0.0
+        self.phased = False
+        self._rt: Runtime | None = None
+        self._due = -math.inf
+        self._next_wall: float | None = None
+
+    async def sleep(self) -> None:
+        """Sleep until the next tick."""
+        rt = self.session.rt
+        if rt is not None and rt.state is Lifecycle.RUNNING and isinstance(rt.clock, WallClock):
+            period = self.period_s * rt.clock.speed
+            if rt is not self._rt:
+                phase = (rt.quiet_phase(period) + TICKER_GUARD_S * rt.clock.speed) % period
+                self._rt, self.phase_s, self._due = rt, phase, -math.inf
+            # the next instant of the grid at least half a period away: never the one just served (a
+            # wake may come a little early), and one tick, not two in a row, after a late one
+            self._due = rt.next_tick(period, self.phase_s, after=max(rt.now(), self._due) + 0.5 * period)
+            self._next_wall, self.phased = None, True
+            await rt.sleep_until(self._due)
+            return
+        self.phased, self._rt = False, None
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        nxt = now if self._next_wall is None else self._next_wall + self.period_s
+        if nxt < now - 1.0:  # fell far behind: skip missed ticks rather than bursting
+            nxt = now
+        self._next_wall = nxt
+        await asyncio.sleep(max(0.0, nxt - now))

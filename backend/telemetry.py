@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from autonomy import topics
-from backend.session import Session
+from backend.session import PhasedTicker, Session
 
 log = logging.getLogger(__name__)
 
@@ -190,6 +190,9 @@ class Client:
 class Broadcaster:
     """Builds the frames at ``rate_hz`` on the runtime's loop and hands them to every client.
 
+    Each frame is serialised once and queued to every client without waiting; the ticks fall on the
+    runtime's grid off the control loop's instants (:class:`~backend.session.PhasedTicker`).
+
     Args:
         session: the session whose bus it reads.
         rate_hz: telemetry frames per second.
@@ -210,6 +213,7 @@ class Broadcaster:
         self._map_text: str | None = None
         self._map_sent_wall = -math.inf
         self._task: asyncio.Task[None] | None = None
+        self._ticker: PhasedTicker | None = None
 
     def join(self) -> Client:
         """A new client; it gets the track and the latest map at once."""
@@ -272,18 +276,18 @@ class Broadcaster:
             for t in out:
                 c.offer(t)
 
+    @property
+    def ticker_phase_s(self) -> float | None:
+        """The phase of the ticks on the runtime's grid [s] (None while they run free)."""
+        t = self._ticker
+        return t.phase_s if t is not None and t.phased else None
+
     async def _loop(self) -> None:
-        loop = asyncio.get_running_loop()
-        next_t = loop.time()
+        self._ticker = ticker = PhasedTicker(self.session, self.period_s)
         while True:
             if self.clients:
                 try:
                     self.tick()
                 except Exception:  # a bad frame is logged, the stream goes on
                     log.exception("telemetry frame failed")
-            next_t += self.period_s
-            delay = next_t - loop.time()
-            if delay < -1.0:
-                next_t = loop.time()
-                delay = 0.0
-            await asyncio.sleep(max(0.0, delay))
+            await ticker.sleep()

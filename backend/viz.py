@@ -29,7 +29,7 @@ import numpy as np
 from autonomy import topics
 from autonomy.msgs import ConeColor
 from backend.auth import Token
-from backend.session import ParamsInvalid, Session
+from backend.session import ParamsInvalid, PhasedTicker, Session
 
 log = logging.getLogger(__name__)
 
@@ -231,14 +231,14 @@ class Viz:
 
     # -------------------------------------------------------------------------------------- feeder
     async def _feed(self) -> None:
-        period = 1.0 / RATE_HZ
+        ticker = PhasedTicker(self.session, 1.0 / RATE_HZ)
         while True:
             try:
                 self._slot = self.snapshot()
                 self._event.set()
             except Exception:
                 log.exception("viz snapshot failed")
-            await asyncio.sleep(period)
+            await ticker.sleep()
 
     def snapshot(self) -> Snapshot:
         """The latest bus values (call on the runtime's loop)."""

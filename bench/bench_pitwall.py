@@ -1,6 +1,7 @@
 """Pit wall under load: the control loop's period jitter and the API latency with many telemetry clients.
 
-Run: ``python3 bench/bench_pitwall.py [--seconds 15] [--clients 10] [--browsers] [--track pacsim/FSG21.yaml]``.
+Run: ``python3 bench/bench_pitwall.py [--seconds 15] [--clients 10] [--browsers] [--nice N]
+[--track pacsim/FSG21.yaml]``.
 
 ``fsd serve``'s app runs in-process (uvicorn in a thread, simulation in real time, no viser, no MQTT). The
 car is started (GO) and, once it drives, two phases of ``--seconds`` each are measured:
@@ -10,9 +11,11 @@ car is started (GO) and, once it drives, two phases of ``--seconds`` each are me
    headless chromium pages of the pit wall, which is heavy on a 2-core machine) and one client calling the
    read endpoints at 10 Hz.
 
-Printed: the ControlNode's step start times (wall clock) as period jitter |dt - period| (p50, p99, max;
-target p99 <= 5 ms), the telemetry rate each client got, the API median and p95 latency, the node
-latencies, and the machine's load average (other processes on the machine distort every number here).
+Printed: the wall-clock phases the runtime gave the nodes and the telemetry, the ControlNode's step start
+times (wall clock) as period jitter |dt - period| (p50, p99, max; target p99 <= 5 ms), how often the OS
+took the CPU from the event loop's thread (and how many of the jitter outliers that explains), the
+telemetry rate each client got, the API median and p95 latency, the node latencies, and the machine's
+load average (other processes on the machine distort every number here).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import json
 import multiprocessing
 import os
 import queue as queue_mod
+import resource
 import shutil
 import socket
 import sys
@@ -53,16 +57,23 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+RUSAGE_THREAD = getattr(resource, "RUSAGE_THREAD", None)
+
+
 class StepTimes:
-    """Wraps a node's ``step`` to record the wall time each step starts at."""
+    """Wraps a node's ``step`` to record the wall time each step starts at and how often the OS had taken
+    the CPU from the event loop's thread by then (involuntary context switches; Linux)."""
 
     def __init__(self, node: Any) -> None:
         self.node = node
         self.starts: list[float] = []
+        self.switches: list[int] = []
         inner = node.step
 
         def step(now: float) -> None:
             self.starts.append(time.perf_counter())
+            if RUSAGE_THREAD is not None:
+                self.switches.append(resource.getrusage(RUSAGE_THREAD).ru_nivcsw)
             inner(now)
 
         node.step = step
@@ -70,6 +81,23 @@ class StepTimes:
     def window(self, t0: float, t1: float) -> np.ndarray:
         s = np.array(self.starts)
         return s[(s >= t0) & (s < t1)]
+
+    def preemption(self, t0: float, t1: float, period_s: float, late_ms: float = 5.0) -> str:
+        """How often the OS preempted the loop's thread in ``t0..t1`` and how many of the step intervals
+        off by more than ``late_ms`` saw a preemption."""
+        if RUSAGE_THREAD is None or len(self.switches) != len(self.starts):
+            return "preemptions not measured on this OS"
+        s, c = np.array(self.starts), np.array(self.switches)
+        keep = (s >= t0) & (s < t1)
+        s, c = s[keep], c[keep]
+        if len(s) < 2:
+            return "no steps"
+        off = np.abs(np.diff(s) - period_s) * 1e3 > late_ms
+        hit = np.diff(c) > 0
+        return (
+            f"loop thread preempted {int(c[-1] - c[0])} times; {int(np.sum(off & hit))} of the "
+            f"{int(np.sum(off))} intervals off by > {late_ms:g} ms saw a preemption"
+        )
 
 
 def jitter_ms(starts: np.ndarray, period_s: float) -> dict[str, float]:
@@ -113,12 +141,17 @@ def api_latencies(base: str, seconds: float) -> list[float]:
     return out
 
 
-def load_clients(port: int, n: int, seconds: float, browsers: bool, out: Any) -> None:
+def load_clients(port: int, n: int, seconds: float, browsers: bool, out: Any, nice: int = 0) -> None:
     """In a separate process (no GIL shared with the server): ``n`` clients, then the API poller.
+
+    ``nice`` > 0 lowers the CPU priority of this process and its chromium children (the pit wall's
+    browsers run on other machines; here they share the cores with the car's stack).
 
     Puts ``(per-client telemetry rates [msg/s], API latencies [s], t0, t1)`` on ``out``, ``t0..t1`` the
     measuring window in ``time.perf_counter`` (CLOCK_MONOTONIC: the same clock in both processes).
     """
+    if nice > 0:
+        os.nice(nice)
     base = f"http://127.0.0.1:{port}"
     stop = threading.Event()
     clients: list[WsClient] = []
@@ -165,6 +198,12 @@ def main() -> int:
     ap.add_argument("--clients", type=int, default=10)
     ap.add_argument("--browsers", action="store_true", help="chromium pages instead of WebSocket clients")
     ap.add_argument("--track", default="pacsim/FSG21.yaml")
+    ap.add_argument(
+        "--nice",
+        type=int,
+        default=0,
+        help="niceness of the load clients (e.g. 10: they yield the CPU to the stack, as if on other machines)",
+    )
     args = ap.parse_args()
 
     settings = load_settings().updated(
@@ -200,10 +239,13 @@ def main() -> int:
         time.sleep(args.seconds)
         t1 = time.perf_counter()
         idle = jitter_ms(times.window(t0, t1), period)
+        idle_preempt = times.preemption(t0, t1, period)
 
         ctx = multiprocessing.get_context("spawn")
         queue = ctx.Queue()
-        proc = ctx.Process(target=load_clients, args=(port, args.clients, args.seconds, args.browsers, queue))
+        proc = ctx.Process(
+            target=load_clients, args=(port, args.clients, args.seconds, args.browsers, queue, args.nice)
+        )
         proc.start()
         try:
             rates, lat, t2, t3 = queue.get(timeout=args.seconds + 120)
@@ -211,16 +253,27 @@ def main() -> int:
             raise RuntimeError("the load clients did not report") from None
         proc.join(30)
         loaded = jitter_ms(times.window(t2, t3), period)
+        loaded_preempt = times.preemption(t2, t3, period)
         health = httpx.get(base + "/api/health").json()
         state = httpx.get(base + "/api/as").json()["state"]
         lat_ms = np.array(lat) * 1e3
         kind = "chromium pages" if args.browsers else "WebSocket clients"
+        if args.nice > 0:
+            kind += f" (nice {args.nice})"
         print(f"pit wall bench: {args.track}, autocross, real time, control period {period * 1e3:.1f} ms")
         print(
             f"  load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (other processes distort the numbers)"
         )
+        phases = ", ".join(f"{k} {v * 1e3:.1f}" for k, v in rt.phases.items())
+        tel = app.state.broadcaster.ticker_phase_s
+        print(
+            f"  wall-clock phases [ms]: {phases}; telemetry "
+            + (f"{tel * 1e3:.1f}" if tel is not None else "free-running")
+        )
         print(f"  control step start jitter, idle:          {idle}")
         print(f"  control step start jitter, {args.clients} {kind}: {loaded}  (target p99 <= 5 ms)")
+        print(f"  OS preemption, idle: {idle_preempt}")
+        print(f"  OS preemption, loaded: {loaded_preempt}")
         if rates:
             print(
                 f"  telemetry per client [msg/s]: min {min(rates):.2f} mean {np.mean(rates):.2f} (ws_rate_hz 20)"

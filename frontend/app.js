@@ -579,8 +579,14 @@ function drawPlot() {
   line(1, "#3fb6ff", 2);
 }
 
-function frame() {
-  if (S.dirty) {
+// the canvases redraw at most this often: the telemetry text follows every 20 Hz message, the drawings do not
+// need to, and a laptop (or several pages on one machine) keeps its CPU
+const MAX_DRAW_HZ = 10;
+let lastDrawMs = 0;
+
+function frame(nowMs) {
+  if (S.dirty && nowMs - lastDrawMs >= 1000 / MAX_DRAW_HZ - 1) {
+    lastDrawMs = nowMs;
     S.dirty = false;
     drawMap();
     drawSpeedGauge();

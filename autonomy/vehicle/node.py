@@ -61,6 +61,7 @@ class CanNode(Node):
 
     name = "can"
     order = 49
+    critical = True
     shutdown_stage = 2
 
     def __init__(

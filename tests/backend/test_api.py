@@ -22,6 +22,7 @@ import uvicorn
 import yaml
 from websockets.sync.client import connect
 
+from autonomy import runtime
 from autonomy.cli import default_tracks_dir
 from autonomy.config import load_settings
 from autonomy.control.params import PurePursuitParams
@@ -30,7 +31,7 @@ from autonomy.planning.params import PlanningParams
 from autonomy.sim.track import load_track
 from backend.app import create_app
 from backend.auth import Token
-from backend.session import Session, SessionOptions, held_models
+from backend.session import TICKER_GUARD_S, Session, SessionOptions, held_models
 
 TOKEN = "test-token-123"
 TRACK = "eufs_sim/small_track_2.csv"
@@ -480,3 +481,34 @@ def test_websocket_delivers_at_least_20_messages_per_second(served):
     if last["path"] is not None:
         assert 2 <= len(last["path"]["xy"]) <= 61
         assert np.isfinite(np.array(last["path"]["xy"])).all()
+
+
+def test_telemetry_ticks_on_the_runtime_grid_off_the_control_instants(served):
+    client, session, srv = served
+    staged(client)
+    rt = session.rt
+    assert rt is not None
+    broadcaster = srv.server.config.app.state.broadcaster
+    with connect(f"ws://127.0.0.1:{srv.port}/ws", open_timeout=10) as ws:
+        stamps: list[float] = []
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:
+            msg = json.loads(ws.recv(timeout=5))
+            if msg["type"] == "telemetry":
+                stamps.append(msg["t"])
+        phase = broadcaster.ticker_phase_s
+    assert phase is not None and session.rt is rt
+    # the control loop and the safety gate have phase 0 and the frame instants to themselves
+    frame = rt.wall_frame_s()
+    assert frame == pytest.approx(min(rt.node("control").period_s, rt.node("safety").period_s))
+    assert rt.phases["control"] == 0.0 and rt.phases["safety"] == 0.0
+    assert all(rt.phases[n] >= runtime.WALL_GUARD_S - 1e-12 for n in ("sim", "estimation", "planning"))
+    # the telemetry ticks just after a frame instant, in a frame that neither frame 0 nor the planner uses
+    guard = runtime.WALL_GUARD_S + TICKER_GUARD_S
+    j = round((phase - guard) / frame)
+    assert phase == pytest.approx(j * frame + guard)
+    period_frames = round(broadcaster.period_s / frame)
+    planner_frame = round((rt.phases["planning"] - runtime.WALL_GUARD_S) / frame)
+    assert j % period_frames not in (0, planner_frame % period_frames)
+    # one frame per tick: never two for the same instant
+    assert len(stamps) >= 20 and np.diff(stamps).min() > 0.5 * broadcaster.period_s
