@@ -6,6 +6,10 @@ Run: ``python3 bench/bench_control.py [--tracks DIR]``. Target: a control step <
   the MPC's QP alone, wall-clock and process CPU time;
 * lane change (3.5 m over 25 m) at 8 and 14 m/s with a dynamic bicycle (magic-formula tyres): peak and final
   lateral error, peak steering rate;
+* braking in a turn near the grip limit on the simulator's dynamics (13 m/s into a 15 m circle, then a
+  7 m/s target): worst side slip, rear slip angle and distance off the circle of the control node's follower
+  (per-axle friction circles, front slip window) against pure pursuit with a speed PID blind to the cornering
+  force (the former controller);
 * closed loop on FSG21 (kinematic car, ideal cone sensor, planning + control nodes): trackdrive lap times
   beside the QSS limit lap time.
 """
@@ -208,6 +212,46 @@ async def closed_loop(
     return lap_times, rt.latency_summary(), t, wall
 
 
+def brake_in_turn(combined: bool) -> tuple[float, float, float]:
+    """(max side slip [rad], max rear slip angle [rad], max distance off the circle [m]) of the manoeuvre."""
+    from autonomy.control.node import PathFollower
+    from autonomy.control.pid import SpeedPid
+    from autonomy.sim.dynamics import VehicleSim
+
+    radius, ds = 15.0, 0.5
+    straight = np.column_stack([np.arange(-25.0, 0.0, ds), np.zeros(50)])
+    phi = np.arange(0.0, 1.5 * math.pi, ds / radius)
+    xy = np.vstack([straight, np.column_stack([radius * np.sin(phi), radius * (1.0 - np.cos(phi))])])
+    kappa = np.concatenate([np.zeros(len(straight)), np.full(len(phi), 1.0 / radius)])
+    speed = np.concatenate([np.full(len(straight), 13.0), np.where(phi < math.radians(25.0), 13.0, 7.0)])
+    path = msgs.Path(0.0, xy, kappa, speed)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    params = ControlParams()
+    follower = PathFollower(params, MissionParams(), VP)
+    pid = SpeedPid(params.speed_pid, VP)
+    car = VehicleSim(VP, -25.0, 0.0, 0.0)
+    beta = rear = off = 0.0
+    t, dt = 0.0, 0.02
+    while t < 6.0:
+        st = msgs.VehicleState(t, car.x, car.y, car.yaw, car.vx, car.vy, car.yaw_rate, car.ax, car.steer_rad)
+        if combined:
+            cmd = follower.command(path, st, t, dt)
+            steer, torque, brake = cmd.steer_rad, cmd.torque_nm, cmd.brake
+        else:
+            pp = pure_pursuit(xy, st.x, st.y, st.yaw, st.vx, params.pure_pursuit, VP, s)
+            v_ref = float(np.interp(pp.s_m + params.speed_preview_s * st.vx + 0.5, s, speed))
+            lon = pid.update(v_ref, st.vx, 0.0, dt)
+            steer, torque, brake = follower.rate_limited(pp.steer_rad, dt), lon.torque_nm, lon.brake
+        for _ in range(4):
+            car.step(dt / 4, steer, torque, brake, False)
+        t += dt
+        if car.vx > 3.0:
+            beta = max(beta, abs(math.atan2(car.vy, car.vx)))
+            rear = max(rear, abs(math.atan2(car.vy - VP.lr_m * car.yaw_rate, car.vx)))
+        off = max(off, abs(math.hypot(car.x, car.y - radius) - radius) if car.x > 0.0 else abs(car.y))
+    return beta, rear, off
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--tracks", default=str(DEFAULT_TRACKS))
@@ -227,6 +271,15 @@ def main() -> None:
                 f"lane change {controller:12s} {v:4.1f} m/s  peak error {peak:5.3f} m  final {final:5.3f} m  "
                 f"peak steer rate {rate:4.2f} rad/s (limit {VP.max_steer_rate_radps})  steering {stats(solve)}"
             )
+    print(
+        "# braking in a turn at 70 % of the grip: 13 m/s into a 15 m circle, target 7 m/s (tyre peak 0.2 rad)"
+    )
+    for name, combined in (("blind to cornering", False), ("friction circles", True)):
+        beta, rear, off = brake_in_turn(combined)
+        print(
+            f"brake in turn {name:20s} max side slip {beta:5.3f} rad  max rear slip {rear:5.3f} rad  "
+            f"max off the circle {off:5.2f} m"
+        )
     from autonomy.sim.track import load_track
 
     track = load_track(Path(args.tracks) / "pacsim" / "FSG21.yaml")

@@ -7,7 +7,11 @@ Prints (each against its target):
 * SLAM: time per cone frame while mapping and while localising, on a layout with at least 300 cones;
 * accuracy over a trackdrive of ``--laps`` laps at 8 m/s: map pose RMSE, map RMSE after the first lap (the
   frozen map), duplicates, false and missing cones, colour accuracy, odometry-only drift over one lap, laps
-  counted.
+  counted;
+* near the grip limit, on the simulator's own dynamics and sensor models (``autonomy.sim``): a full-torque
+  launch (spinning front wheels) and a steering sine at 12 m/s up to 13 m/s^2: lateral-velocity error of the
+  EKF with tyre slip against that of the kinematic bicycle, the worst speed error, the dead-reckoning error,
+  and the cost of one steering update (the tyre model inverted twice).
 
 Timings are wall clock (``perf_counter``) and CPU time of the thread (``thread_time``); on a shared machine
 the CPU time is the steadier number. Run: ``python3 bench/bench_estimation.py [--laps 10] [--track FSG21]``.
@@ -177,6 +181,61 @@ def bench_ekf_micro() -> None:
         line(name, f"{best * 1e6:.1f} us (CPU, best of 5)")
 
 
+def bench_near_the_limit() -> None:
+    """EKF on the simulator's car near the grip limit (see the module docstring)."""
+    from autonomy.estimation.params import EkfParams
+    from autonomy.sim.dynamics import VehicleSim
+    from autonomy.sim.sensors import ImuSim, SteeringSim, WheelSpeedSim
+
+    vp, sp = VehicleParams(), SensorsParams()
+    car = VehicleSim(vp, 0.0, 0.0, 0.0)
+    imu, wheels, steering = ImuSim(sp.imu, 1), WheelSpeedSim(sp.wheels, 2), SteeringSim(sp.steering, 3)
+    ekf = OdometryEkf(EkfParams(), vp, sp, (0.0, 0.0, 0.0), t0=0.0)
+    dt, t, k = 0.005, 0.0, 0
+    vy_err: list[float] = []
+    kin_err: list[float] = []
+    vx_err: list[float] = []
+    steer_cpu: list[float] = []
+    max_ay = 0.0
+    while t < 12.0:
+        go = t > 2.0
+        torque = max(0.0, 200.0 + 600.0 * (12.0 - car.vx)) if go else 0.0
+        steer = 0.14 * math.sin(0.6 * (t - 4.0)) if t > 4.0 else 0.0
+        car.step(dt, steer, torque, 0.0 if go else 1.0, False)
+        t += dt
+        k += 1
+        snap = car.state()
+        ekf.process(imu.sample(snap, t))
+        ekf.process(wheels.sample(snap, t))
+        if k % 2 == 0:
+            msg = steering.sample(snap, t)
+            c0 = time.thread_time()
+            ekf.process(msg)
+            steer_cpu.append(time.thread_time() - c0)
+        vx_err.append(abs(float(ekf.x[3]) - car.vx))
+        if t > 4.5 and abs(car.ay) > 8.0:
+            max_ay = max(max_ay, abs(car.ay))
+            vy_err.append(float(ekf.x[4]) - car.vy)
+            kin_err.append(vp.lr_m * car.yaw_rate - car.vy)
+    st = ekf.state()
+    rms = float(np.sqrt(np.mean(np.square(vy_err))))
+    line(
+        f"vy RMSE above 8 m/s^2 (max {max_ay:.1f} m/s^2)",
+        f"{rms:.4f} m/s (kinematic bicycle max {np.max(np.abs(kin_err)):.2f})",
+        "<= 0.05 m/s",
+        rms <= 0.05,
+    )
+    line(
+        "worst |vx error| (launch with wheel spin)",
+        f"{max(vx_err):.3f} m/s",
+        "<= 0.3 m/s",
+        max(vx_err) <= 0.3,
+    )
+    pos = math.hypot(st.x - car.x, st.y - car.y)
+    line("dead reckoning after 12 s", f"{pos:.3f} m over {car.distance_m:.0f} m", "<= 0.3 m", pos <= 0.3)
+    line("steering update with the tyre model, median", f"{pct(steer_cpu, 50) * 1e6:.1f} us CPU")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--laps", type=int, default=10)
@@ -252,6 +311,9 @@ def main() -> None:
     )
     line("odometry-only error at the end", f"{r['odom_err'][-1]:.2f} m after {args.laps} laps")
     line("laps counted", f"{r['laps']}", f"{args.laps}", r["laps"] == args.laps)
+
+    print("\nNear the grip limit (simulator dynamics and sensors)")
+    bench_near_the_limit()
 
     print(f"\nSLAM timing: {args.dense_track} densified")
     dense = densify(load_pacsim_track(TRACKS / "pacsim" / f"{args.dense_track}.yaml"), 300)

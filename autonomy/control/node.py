@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from autonomy import msgs, topics
+from autonomy.control.grip import front_slip_window, max_front_slip
 from autonomy.control.mpc import LateralMpc, horizon_reference, wrap
 from autonomy.control.params import ControlParams
 from autonomy.control.pid import SpeedPid
@@ -64,6 +65,20 @@ class PathFollower:
         if self._last_index is None:
             return None
         return self._last_index - 4, self._last_index + 12
+
+    def _lateral_demand(
+        self, path: msgs.Path, s: np.ndarray, speed: np.ndarray, s_car: float, v: float, yaw_rate: float
+    ) -> float:
+        """Lateral acceleration the tyres must keep for [m/s^2]: the present one, or the path's just ahead
+        (``lateral_preview_s``) at its planned speed if more, so that driving and braking leave the steering
+        its share of the grip when the car turns in."""
+        ay = abs(v * yaw_rate)
+        kappa = path.curvature
+        if len(kappa) != len(s) or len(s) < 2:
+            return ay
+        i0 = max(int(np.searchsorted(s, s_car)) - 1, 0)
+        i1 = max(int(np.searchsorted(s, s_car + v * self.params.lateral_preview_s)) + 1, i0 + 1)
+        return max(ay, float(np.max(speed[i0:i1] ** 2 * np.abs(kappa[i0:i1]))))
 
     def rate_limited(self, steer: float, dt: float) -> float:
         """``steer`` moved towards from the last command by at most the steering rate, clipped to the limit."""
@@ -132,7 +147,13 @@ class PathFollower:
             kappa_pp = path.curvature if len(path.curvature) == len(xy) else None
             pp = pure_pursuit(xy, state.x, state.y, state.yaw, v, p.pure_pursuit, vp, s, cp, kappa_pp)
             steer = pp.steer_rad
-        lon = self.pid.update(v_ref, v, a_ref, dt)
+        rear_slip = -math.atan2(state.vy - vp.lr_m * state.yaw_rate, max(v, 1.0))
+        slip_max = max_front_slip(vp, v, state.ax, p.front_max_utilisation, rear_slip)
+        lo, hi = front_slip_window(vp, v, state.vy, state.yaw_rate, slip_max)
+        steer = max(lo, min(hi, steer))
+        lon = self.pid.update(
+            v_ref, v, a_ref, dt, self._lateral_demand(path, s, speed, cp.s, v, state.yaw_rate)
+        )
         return msgs.ControlCommand(now, self.rate_limited(steer, dt), lon.torque_nm, lon.brake, v_ref)
 
 
@@ -158,6 +179,7 @@ class ControlNode(Node):
 
     name = "control"
     order = 45
+    critical = True
     shutdown_stage = 0
 
     def __init__(self, params: ControlParams, mission_params: MissionParams, vehicle: VehicleParams) -> None:

@@ -57,3 +57,19 @@ class ControlParams(Params):
     pose_max_age_s: float = param(0.1, 0.01, 2.0, "s", "older pose (and odometry): brake")
     stale_brake: float = param(0.6, 0.0, 1.0, "", "brake request when the path or pose is stale or invalid")
     speed_preview_s: float = param(0.3, 0.0, 2.0, "s", "the target speed is read this far ahead of the car")
+    lateral_preview_s: float = param(
+        0.4,
+        0.0,
+        2.0,
+        "s",
+        "drive and brake leave the tyres the path's lateral force this far ahead",
+        tunable=True,
+    )
+    front_max_utilisation: float = param(
+        0.92,
+        0.5,
+        0.99,
+        "",
+        "steering keeps the front slip angle where the tyres give at most this share of their lateral grip",
+        tunable=True,
+    )

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from autonomy.control.grip import axle_force_limits
 from autonomy.control.params import SpeedPidParams
-from autonomy.planning.speed_profile import traction_limits
 from autonomy.vehicle.params import VehicleParams
 
 G = 9.81
@@ -48,13 +48,17 @@ class SpeedPid:
         rolling = vp.rolling_resistance * (vp.mass_kg * G + down) if v > 0.05 else 0.0
         return vp.drag_n(v) + rolling + vp.mass_kg * a_ref_mps2
 
-    def update(self, v_ref_mps: float, v_mps: float, a_ref_mps2: float, dt_s: float) -> LongitudinalCommand:
+    def update(
+        self, v_ref_mps: float, v_mps: float, a_ref_mps2: float, dt_s: float, ay_mps2: float = 0.0
+    ) -> LongitudinalCommand:
         """One control step.
 
         Args:
             v_ref_mps: target speed; v_mps: measured speed [m/s].
             a_ref_mps2: target acceleration (the speed profile's slope) [m/s^2].
             dt_s: time since the last step [s].
+            ay_mps2: lateral acceleration the tyres carry now [m/s^2]: it takes its share of each axle's
+                friction circle from the drive and brake force.
 
         Returns:
             The torque / brake request.
@@ -69,7 +73,7 @@ class SpeedPid:
         d_err = 0.0 if self._prev_error is None or dt_s <= 0 else (err - self._prev_error) / dt_s
         self._prev_error = err
         ff = self.feed_forward_n(v_mps, a_ref_mps2) * r
-        drive_n, brake_n = traction_limits(vp, max(v_mps, 0.0), p.traction_share)
+        drive_n, brake_n = axle_force_limits(vp, max(v_mps, 0.0), ay_mps2, p.traction_share)
         t_max = min(vp.max_drive_torque_nm, vp.power_limit_w * r / max(v_mps, 0.5), drive_n * r)
         t_min = -min(vp.max_brake_force_n, brake_n) * r
         unclipped = ff + p.kp * err + p.ki * self.integral + p.kd * d_err

@@ -35,11 +35,18 @@ Measurements:
 
 * gyro: ``wz = r + b_gz``;
 * wheel speeds (wheel rpm, v = rpm 2 pi / 60 R): the velocity of each wheel's contact point projected on
-  the wheel's heading, rear ``vx -+ r t/2``, front ``(vx -+ r t/2) cos d + (vy + r l_f) sin d``; each wheel
-  is gated on its own so one slipping wheel is dropped while the others still update;
-* steering angle through the kinematic bicycle, as two constraints ``r - vx tan(d) / L = 0`` and
-  ``vy - l_r r = 0``, whose noise grows with the lateral acceleration (tyre slip angles); beyond
-  ``steer_max_ay_mps2`` (tyres near saturation, a slide) it is not used;
+  the wheel's heading, rear ``vx -+ r t/2``, front ``(vx -+ r t/2) cos d + (vy + r l_f) sin d``, times
+  ``1 + slip ratio`` of its axle (the longitudinal force from the accelerometer through the tyre model: the
+  wheels of a driven car turn faster than the ground, of a braking one slower); each wheel is gated on its
+  own so one slipping wheel is dropped while the others still update;
+* steering angle through the single-track model with tyre slip, one constraint per axle: the axle's velocity
+  points along its wheels turned by the slip angle, ``vy + l_f r = vx tan(d - alpha_f)`` and
+  ``vy - l_r r = -vx tan(alpha_r)``. The slip angles come from the IMU through the tyre model
+  (:mod:`autonomy.estimation.tyres`: axle forces from the lateral and yaw accelerations, the friction circle,
+  the inverse magic formula) with a standard deviation that grows towards the tyre's peak; an axle beyond
+  ``steer_max_utilisation`` of its grip gives no constraint. The kinematic bicycle (zero slip) reads ``vy``
+  wrong by ``vx tan(alpha_r)``, over 1 m/s near the limit, which is what made the dead reckoning and the
+  controllers drift when the car drove at high grip;
 * zero-velocity update: every wheel at (almost) 0 rpm pins ``vx = vy = r = 0`` and stops the process noise
   of the motion states, so the gyro and accelerometer biases settle while the car waits at staging.
 
@@ -74,6 +81,7 @@ from scipy.linalg.lapack import dpotrs as _dpotrs
 from scipy.special import chdtri
 
 from autonomy.estimation.params import EkfParams
+from autonomy.estimation.tyres import AxleSlip, AxleSlipModel
 from autonomy.msgs import Imu, SteeringAngle, VehicleState, WheelSpeeds
 from autonomy.sim.params import SensorsParams
 from autonomy.vehicle.params import VehicleParams
@@ -107,6 +115,9 @@ class EkfStats:
     zupt: int = 0  # zero-velocity updates at standstill
     resets: int = 0
     gaps: int = 0
+
+
+_NO_SLIP = AxleSlip(0.0, 0.0, 0.0)
 
 
 def wrap_angle(a: float) -> float:
@@ -149,7 +160,9 @@ class OdometryEkf:
         self.steer_noise_rad = sensors.steering.noise_rad
         self.gate_wheel = float(chdtri(1, 1.0 - params.wheel_gate_prob))
         self.gate_gyro = float(chdtri(1, 1.0 - params.gyro_gate_prob))
-        self.gate_steer = float(chdtri(2, 1.0 - params.steer_gate_prob))
+        self.gate_steer = float(chdtri(1, 1.0 - params.steer_gate_prob))
+        self.slip_model = AxleSlipModel(vehicle, params.tyre_force_std_ratio, params.steer_max_utilisation)
+        self.kinematic_below_mps = vehicle.kinematic_blend_low_mps
         q = np.zeros(N_STATE)
         q[IVX] = q[IVY] = params.accel_process_std_mps2**2
         q[IR] = params.yaw_accel_process_std_radps2**2
@@ -181,8 +194,8 @@ class OdometryEkf:
         self._axles4 = np.kron(np.eye(2), np.ones((2, 2)))
         self._eye4 = np.eye(4)
         self._H_steer = np.zeros((2, N_STATE))
-        self._H_steer[0, IR] = 1.0
-        self._H_steer[1, IVY] = 1.0
+        self._H_steer[0, IVY] = self._H_steer[1, IVY] = 1.0
+        self._H_steer[0, IR] = vehicle.lf_m
         self._H_steer[1, IR] = -vehicle.lr_m
         self._R_steer = np.zeros((2, 2))
         self._H_zupt = np.zeros((3, N_STATE))
@@ -476,6 +489,8 @@ class OdometryEkf:
             raw = (wz - self._wz_prev) / dt
             a = dt / (self.p.yaw_accel_smoothing_s + dt)
             self._yaw_accel_radps2 += a * (raw - self._yaw_accel_radps2)
+        if self._t_imu_prev is not None:
+            self.slip_model.update_load_transfer(self.longitudinal_accel_mps2(), msg.stamp - self._t_imu_prev)
         self._wz_prev, self._t_imu_prev = wz, msg.stamp
         self._ax_mps2, self._ay_mps2 = msg.ax_mps2, msg.ay_mps2
         if self._cov_dt > 0.0:
@@ -494,20 +509,29 @@ class OdometryEkf:
         self._after_update()
         return True
 
-    def wheel_model(self, x: np.ndarray, steer_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    def wheel_model(
+        self, x: np.ndarray, steer_rad: float, slip_front: float = 0.0, slip_rear: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Predicted wheel speeds (fl, fr, rl, rr) [m/s] and their Jacobian (4, 9) at state ``x``.
 
-        The front wheels' ``vy sin(d)`` term is in the prediction but not in the Jacobian: a difference of
-        front and rear slip (drive or brake split) would otherwise be read as lateral velocity, amplified by
-        ``1 / sin(d)``; vy comes from the accelerometer and the steering constraint instead.
+        Each wheel turns at its contact point's ground speed along the wheel times ``1 + slip`` (the axle's
+        longitudinal slip ratio, + driving). The front wheels' ``vy sin(d)`` term is in the prediction but not
+        in the Jacobian: a difference of front and rear slip (drive or brake split) would otherwise be read as
+        lateral velocity, amplified by ``1 / sin(d)``; vy comes from the accelerometer and the steering
+        constraint instead.
         """
         vx, vy, r = x[IVX : IR + 1].tolist()
         ht, lf = self.half_track_m, self.lf_m
         c, s = math.cos(steer_rad), math.sin(steer_rad)
+        kf, kr = 1.0 + slip_front, 1.0 + slip_rear
         vl, vr, vf = vx - r * ht, vx + r * ht, vy + r * lf
         H = self._H_wheels
-        H.put(self._H_wheels_idx, (c, 0.0, -ht * c + lf * s, c, 0.0, ht * c + lf * s, -ht, ht))
-        return np.array((vl * c + vf * s, vr * c + vf * s, vl, vr)), H
+        H.put(
+            self._H_wheels_idx,
+            (kf * c, 0.0, kf * (-ht * c + lf * s), kf * c, 0.0, kf * (ht * c + lf * s), -ht * kr, ht * kr),
+        )
+        H[2, IVX] = H[3, IVX] = kr
+        return np.array((kf * (vl * c + vf * s), kf * (vr * c + vf * s), kr * vl, kr * vr)), H
 
     def wheel_covariance(self, v_mps: float, ax_mps2: float = 0.0) -> np.ndarray:
         """(4, 4) wheel speed noise at speed ``v_mps`` and longitudinal acceleration ``ax_mps2``: each wheel's
@@ -549,7 +573,15 @@ class OdometryEkf:
             st.frozen += 1
             return False
         self._t_last_wheels = msg.stamp
-        h, H = self.wheel_model(self.x, self.steer_rad)
+        slip_f = slip_r = 0.0
+        vx_state = float(self.x[IVX])
+        if vx_state > self.kinematic_below_mps:
+            r, rdot = float(self.x[IR]), self._yaw_accel_radps2
+            ay = self._ay_mps2 - float(self.x[IBAY]) + r * r * self.lever_y_m - rdot * self.lever_x_m
+            slip_f, slip_r = self.slip_model.slip_ratios(
+                vx_state, self.longitudinal_accel_mps2(), ay, rdot, self.steer_rad
+            )
+        h, H = self.wheel_model(self.x, self.steer_rad, slip_f, slip_r)
         k = self.rpm_to_mps
         y = np.array((rpm[0] * k, rpm[1] * k, rpm[2] * k, rpm[3] * k))
         y -= h
@@ -617,18 +649,35 @@ class OdometryEkf:
             self._invalid_until = t + self.p.recover_hold_s
             self.stats.resets += 1
 
-    def steering_model(self, x: np.ndarray, steer_rad: float) -> tuple[np.ndarray, np.ndarray]:
-        """Kinematic-bicycle constraint residuals ``(r - vx tan d / L, vy - l_r r)`` and their Jacobian."""
+    def steering_model(
+        self, x: np.ndarray, steer_rad: float, alpha_f_rad: float = 0.0, alpha_r_rad: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Single-track constraint residuals of the front and rear axle and their Jacobian (2, 9).
+
+        The velocity of each axle points along its wheels turned by the slip angle::
+
+            front: v_y + l_f r - v_x tan(d - alpha_f) = 0        rear: v_y - l_r r + v_x tan(alpha_r) = 0
+
+        (with zero slip angles: the kinematic bicycle). The slip angles are measurements (from the IMU), not
+        functions of the state.
+        """
         vx, vy, r = x[IVX : IR + 1].tolist()
-        tan_d = math.tan(steer_rad)
+        tan_f = math.tan(steer_rad - alpha_f_rad)
+        tan_r = math.tan(alpha_r_rad)
         H = self._H_steer
-        H[0, IVX] = -tan_d / self.wheelbase_m
-        return np.array((r - vx * tan_d / self.wheelbase_m, vy - self.lr_m * r)), H
+        H[0, IVX] = -tan_f
+        H[1, IVX] = tan_r
+        return np.array((vy + self.lf_m * r - vx * tan_f, vy - self.lr_m * r + vx * tan_r)), H
 
     def update_steering(self, msg: SteeringAngle) -> bool:
-        """Update with the measured road-wheel angle through the kinematic bicycle.
+        """Update with the measured road-wheel angle through the single-track model with tyre slip.
 
-        Returns True if the constraint was used.
+        The axles' slip angles come from the IMU (:class:`~autonomy.estimation.tyres.AxleSlipModel`): what
+        the lateral acceleration and the yaw acceleration ask of each axle, turned into a slip angle by the
+        magic formula. An axle near its friction limit (``steer_max_utilisation``) gives no constraint; each
+        row is gated on its own.
+
+        Returns True if at least one axle's constraint was used.
         """
         st = self.stats.steering
         if not self._begin(msg.stamp, st, "steering"):
@@ -640,26 +689,40 @@ class OdometryEkf:
             return False
         self.steer_rad = d
         p = self.p
-        ay_imu = abs(self._ay_mps2 - float(self.x[IBAY]))
-        if ay_imu > p.steer_max_ay_mps2:
-            # tyres near saturation (or sliding): the kinematic relation says nothing about vy and r
+        x = self.x
+        vx, r = float(x[IVX]), float(x[IR])
+        if vx > self.kinematic_below_mps:
+            lx, ly, rdot = self.lever_x_m, self.lever_y_m, self._yaw_accel_radps2
+            ay = self._ay_mps2 - float(x[IBAY]) + r * r * ly - rdot * lx
+            front, rear = self.slip_model.slip_angles(vx, self.longitudinal_accel_mps2(), ay, rdot, d)
+        else:
+            # rolling slowly: the tyres carry almost nothing (and the car's model is kinematic there)
+            front = rear = _NO_SLIP
+        if front is None and rear is None:
+            # both axles near saturation (or sliding): the tyre model says nothing about vy and r
             st.skipped += 1
             return False
-        c, H = self.steering_model(self.x, d)
-        vx, r = self.x[IVX : IR + 1 : 2].tolist()
-        ay = abs(vx * r)
-        L = self.wheelbase_m
-        cos2 = math.cos(d) ** 2
-        a_f, a_r = p.front_slip_per_ay * ay, p.rear_slip_per_ay * ay
-        var_r = p.steer_r_std_radps**2 + (vx / L) ** 2 * (
-            (self.steer_noise_rad / cos2) ** 2 + a_f * a_f + a_r * a_r
-        )
-        var_vy = p.steer_vy_std_mps**2 + (vx * a_r) ** 2
+        a_f = front.angle_rad if front is not None else 0.0
+        a_r = rear.angle_rad if rear is not None else 0.0
+        c, H = self.steering_model(x, d, a_f, a_r)
+        base = p.steer_vy_std_mps**2
         R = self._R_steer
-        R[0, 0], R[1, 1] = var_r, var_vy
+        R[0, 1] = R[1, 0] = 0.0
+        if front is not None:
+            sec2 = 1.0 + math.tan(d - a_f) ** 2
+            R[0, 0] = base + (vx * sec2) ** 2 * (self.steer_noise_rad**2 + front.std_rad**2)
+        if rear is not None:
+            sec2 = 1.0 + math.tan(a_r) ** 2
+            R[1, 1] = base + (vx * sec2 * rear.std_rad) ** 2
         c *= -1.0
-        ok = self._update(H, c, R, self.gate_steer, joint=True)
-        if not ok[0]:
+        if front is not None and rear is not None:
+            ok = self._update(H, c, R, self.gate_steer, joint=False)
+        else:
+            i = 0 if front is not None else 1
+            ok = self._update(
+                H[i : i + 1], c[i : i + 1], R[i : i + 1, i : i + 1], self.gate_steer, joint=False
+            )
+        if not any(ok):
             st.rejected += 1
             return False
         st.accepted += 1

@@ -23,13 +23,15 @@ class EkfParams(Params):
     gyro_min_std_radps: float = param(0.002, 1e-5, 1.0, "rad/s", "floor on the gyro measurement noise")
     wheel_min_std_mps: float = param(0.02, 1e-4, 2.0, "m/s", "floor on a wheel speed's noise")
     wheel_slip_std_ratio: float = param(0.01, 0.0, 0.5, "", "slip common to all wheels, per m/s of speed")
-    wheel_slip_per_accel: float = param(0.04, 0.0, 0.5, "1/(m/s^2)", "common slip std per m/s^2 (inflated)")
+    wheel_slip_per_accel: float = param(
+        0.02, 0.0, 0.5, "1/(m/s^2)", "common slip std per m/s^2 about the tyre model's slip (inflated)"
+    )
     wheel_axle_slip_std_ratio: float = param(0.005, 0.0, 0.5, "", "slip common to one axle, per m/s")
     wheel_axle_slip_per_accel: float = param(
-        0.02, 0.0, 0.5, "1/(m/s^2)", "axle slip std per m/s^2 (inflated)"
+        0.01, 0.0, 0.5, "1/(m/s^2)", "axle slip std per m/s^2 about the tyre model's slip (inflated)"
     )
     wheel_gate_slip_per_accel: float = param(
-        0.01, 0.0, 0.5, "1/(m/s^2)", "physical slip std per m/s^2 (gate)"
+        0.005, 0.0, 0.5, "1/(m/s^2)", "physical slip std per m/s^2 about the tyre model's slip (gate)"
     )
     wheel_model_std_ratio: float = param(0.005, 0.0, 0.5, "", "one wheel's own model error, per m/s")
     standstill_speed_mps: float = param(0.05, 0.0, 1.0, "m/s", "every wheel slower: the car stands still")
@@ -40,11 +42,15 @@ class EkfParams(Params):
     wheel_gate_prob: float = param(0.999, 0.9, 0.999999, "", "chi-square gate of one wheel speed")
     gyro_gate_prob: float = param(0.9999, 0.9, 0.999999, "", "chi-square gate of the gyro")
     steer_gate_prob: float = param(0.9999, 0.9, 0.999999, "", "chi-square gate of the steering update")
-    steer_r_std_radps: float = param(0.02, 1e-4, 2.0, "rad/s", "kinematic yaw-rate constraint noise")
-    steer_vy_std_mps: float = param(0.05, 1e-4, 2.0, "m/s", "kinematic lateral-velocity constraint noise")
-    front_slip_per_ay: float = param(0.006, 0.0, 0.1, "rad/(m/s^2)", "front slip angle per lateral accel")
-    rear_slip_per_ay: float = param(0.006, 0.0, 0.1, "rad/(m/s^2)", "rear slip angle per lateral accel")
-    steer_max_ay_mps2: float = param(10.0, 1.0, 50.0, "m/s^2", "no steering update above this lateral accel")
+    steer_vy_std_mps: float = param(
+        0.05, 1e-4, 2.0, "m/s", "noise floor of an axle's lateral-velocity constraint (single-track model)"
+    )
+    tyre_force_std_ratio: float = param(
+        0.05, 0.0, 1.0, "", "relative error of an axle's lateral force from the IMU (friction, tyre model)"
+    )
+    steer_max_utilisation: float = param(
+        0.95, 0.1, 0.999, "", "an axle using more of its lateral grip gives no steering constraint"
+    )
     yaw_accel_smoothing_s: float = param(0.03, 0.0, 1.0, "s", "time constant of the yaw-accel estimate")
     max_vel_std_mps: float = param(2.0, 0.01, 50.0, "m/s", "divergence: velocity std above this")
     max_yaw_rate_std_radps: float = param(0.5, 0.001, 10.0, "rad/s", "divergence: yaw-rate std above")
@@ -69,14 +75,14 @@ class SlamParams(Params):
         20, 0, 1000, "", "stationary frames attached to one keyframe; later ones only vote colours"
     )
     odom_xy_std_min_m: float = param(0.005, 1e-4, 1.0, "m", "odometry factor translation noise floor")
-    odom_long_std_per_m: float = param(0.01, 0.0, 1.0, "", "odometry longitudinal noise per m travelled")
+    odom_long_std_per_m: float = param(0.005, 0.0, 1.0, "", "odometry longitudinal noise per m travelled")
     odom_lat_std_per_m: float = param(
-        0.05, 0.0, 1.0, "", "odometry lateral (side-slip) noise per m travelled"
+        0.005, 0.0, 1.0, "", "odometry lateral (side-slip) noise per m travelled"
     )
     odom_lat_std_per_rad: float = param(0.1, 0.0, 5.0, "m/rad", "odometry lateral noise per rad turned")
     odom_yaw_std_min_rad: float = param(0.0005, 1e-5, 1.0, "rad", "odometry factor heading noise floor")
-    odom_yaw_std_per_m: float = param(0.001, 0.0, 1.0, "rad/m", "odometry heading noise per m")
-    odom_yaw_std_per_rad: float = param(0.01, 0.0, 1.0, "", "odometry heading noise per rad turned")
+    odom_yaw_std_per_m: float = param(0.0002, 0.0, 1.0, "rad/m", "odometry heading noise per m")
+    odom_yaw_std_per_rad: float = param(0.003, 0.0, 1.0, "", "odometry heading noise per rad turned")
     prior_xy_std_m: float = param(0.001, 1e-5, 10.0, "m", "prior on the first pose (the staging pose)")
     prior_yaw_std_rad: float = param(2e-4, 1e-6, 3.0, "rad")
     # cone measurements

@@ -89,3 +89,19 @@ def test_feed_forward_is_drag_rolling_and_inertia():
     # at the target speed with no error the command is the feed-forward torque
     cmd = pid.update(v, v, 0.0, 0.02)
     assert cmd.torque_nm == pytest.approx(pid.feed_forward_n(v, 0.0) * VP.tyre.radius_m, rel=1e-6)
+
+
+def test_cornering_takes_its_share_of_the_brakes_and_the_drive() -> None:
+    """A full brake (or full drive) request is capped by what each axle's friction circle leaves beside the
+    cornering force: at 12 m/s^2 of lateral acceleration about a third of the straight-line braking."""
+    pid = SpeedPid(SpeedPidParams(), VP)
+    straight = pid.update(2.0, 12.0, -10.0, 0.02)
+    pid.reset()
+    turning = pid.update(2.0, 12.0, -10.0, 0.02, ay_mps2=12.0)
+    assert straight.brake > 0.0 and turning.brake > 0.0
+    assert turning.brake / straight.brake == pytest.approx(0.35, abs=0.03)
+    pid.reset()
+    drive_straight = pid.update(20.0, 8.0, 5.0, 0.02)
+    pid.reset()
+    drive_turning = pid.update(20.0, 8.0, 5.0, 0.02, ay_mps2=-12.0)
+    assert drive_turning.torque_nm < 0.6 * drive_straight.torque_nm

@@ -10,6 +10,7 @@ import pytest
 from autonomy.estimation.ekf import IBG, IR, IVX, IVY, IYAW, OdometryEkf, reference_update
 from autonomy.estimation.params import EkfParams
 from autonomy.estimation.simdrive import DriveSpec, oval_track, simulate_drive
+from autonomy.estimation.tyres import AxleSlipModel
 from autonomy.msgs import ConeDetections, Imu, SteeringAngle, WheelSpeeds
 from autonomy.sim.params import ImuParams, SensorsParams, WheelParams
 from autonomy.vehicle.params import VehicleParams
@@ -24,13 +25,27 @@ NOISY = SensorsParams(imu=ImuParams(lever_arm_m=(0.0, 0.0, 0.0)))
 RPM = 60.0 / (2.0 * math.pi * VEH.tyre.radius_m)  # rpm per m/s
 
 
-def wheels(t: float, vx: float, r: float = 0.0, steer: float = 0.0, slip: float = 0.0) -> WheelSpeeds:
+def wheels(
+    t: float,
+    vx: float,
+    r: float = 0.0,
+    steer: float = 0.0,
+    slip: float = 0.0,
+    vy: float | None = None,
+    ax: float = 0.0,
+    ay: float | None = None,
+) -> WheelSpeeds:
+    """Wheel rpm of the car moving at (vx, vy, r): each wheel's ground speed times its tyre's slip ratio at the
+    accelerations (ax, ay) (a driven or braked tyre turns faster or slower than the ground; the tyre model
+    that gives the ratio is checked against the simulator in test_tyres.py), times ``1 + slip`` on top."""
     ht, lf = VEH.track_m / 2.0, VEH.lf_m
-    vy = VEH.lr_m * r
+    vy = VEH.lr_m * r if vy is None else vy
+    ay = vx * r if ay is None else ay
     c, s = math.cos(steer), math.sin(steer)
     vl, vr, vf = vx - r * ht, vx + r * ht, vy + r * lf
-    v = np.array([vl * c + vf * s, vr * c + vf * s, vl, vr]) * (1.0 + slip)
-    return WheelSpeeds(t, *(float(x) for x in v * RPM))
+    sf, sr = AxleSlipModel(VEH, 0.05, 0.95).slip_ratios(vx, ax, ay, 0.0, steer) if vx > 1.0 else (0.0, 0.0)
+    v = np.array([(vl * c + vf * s) * (1 + sf), (vr * c + vf * s) * (1 + sf), vl * (1 + sr), vr * (1 + sr)])
+    return WheelSpeeds(t, *(float(x) for x in v * (1.0 + slip) * RPM))
 
 
 def feed_constant_accel(
@@ -40,7 +55,7 @@ def feed_constant_accel(
     for k in range(1, int(round(t_end / 0.005)) + 1):
         t = k * 0.005
         ekf.process(Imu(t, a, 0.0, 9.81, 0.0, 0.0, 0.0))
-        ekf.process(wheels(t + 0.001, a * (t + 0.001), slip=slip if t >= slip_from else 0.0))
+        ekf.process(wheels(t + 0.001, a * (t + 0.001), slip=slip if t >= slip_from else 0.0, ax=a))
         if k % 2 == 0:
             ekf.process(SteeringAngle(t + 0.002, 0.0))
 
@@ -58,24 +73,55 @@ def test_constant_acceleration_matches_analytic() -> None:
     assert st.valid
 
 
-def test_steady_circle_matches_analytic() -> None:
-    """Constant speed on a circle of radius R: yaw = v t / R, position on the circle."""
-    v, R = 6.0, 15.0
-    r = v / R
-    steer = math.atan(VEH.wheelbase_m * r / v)
+def slip_for_force(u: float, b: float) -> float:
+    """Slip angle of the magic formula at normalised force ``u`` (bisection on the forward formula)."""
+    t = VEH.tyre
+    lo, hi = 0.0, 0.2
+    for _ in range(60):
+        a = 0.5 * (lo + hi)
+        ba = b * a
+        if math.sin(t.C * math.atan(ba - t.E * (ba - math.atan(ba)))) < u:
+            lo = a
+        else:
+            hi = a
+    return 0.5 * (lo + hi)
+
+
+def steady_circle(v: float, radius: float) -> tuple[float, float, float]:
+    """(vy, r, steer) of the single-track car with the magic-formula tyres on a circle at speed v."""
+    r = v / radius
+    ay = v * r
+    m, L, lf, lr = VEH.mass_kg, VEH.wheelbase_m, VEH.lf_m, VEH.lr_m
+    down = VEH.downforce_n(v)
+    fz_f = (m * 9.81 + down) * VEH.front_mass_fraction
+    fz_r = (m * 9.81 + down) * (1.0 - VEH.front_mass_fraction)
+    mu, b = VEH.tyre.mu, VEH.tyre.B
+    a_f = slip_for_force(m * ay * lr / L / (mu * fz_f), b)
+    a_r = slip_for_force(m * ay * lf / L / (mu * fz_r), b * VEH.tyre.rear_B_factor)
+    vy = lr * r - v * math.tan(a_r)
+    steer = a_f + math.atan((vy + lf * r) / v)
+    return vy, r, steer
+
+
+@pytest.mark.parametrize("v, radius", [(6.0, 15.0), (11.0, 10.0)])
+def test_steady_circle_matches_analytic(v: float, radius: float) -> None:
+    """Constant speed on a circle with the tyres' side slip (2.4 and 12.1 m/s^2): the single-track model
+    with slip gives the lateral velocity (the kinematic bicycle would be 0.05 and 0.8 m/s off), the pose
+    follows the circle."""
+    vy, r, steer = steady_circle(v, radius)
     ekf = OdometryEkf(EkfParams(), VEH, SENS, (0.0, 0.0, 0.0), t0=0.0)
-    ekf.x[IVX], ekf.x[IR], ekf.x[IVY] = v, r, VEH.lr_m * r
+    ekf.x[IVX], ekf.x[IR], ekf.x[IVY] = v, r, vy
     for k in range(1, 1201):
         t = k * 0.005
-        vy = VEH.lr_m * r
         ekf.process(Imu(t, -r * vy, r * v, 9.81, 0.0, 0.0, r))
-        ekf.process(wheels(t + 0.001, v, r, steer))
+        ekf.process(wheels(t + 0.001, v, r, steer, vy=vy, ax=-r * vy))
         if k % 2 == 0:
             ekf.process(SteeringAngle(t + 0.002, steer))
     st = ekf.state()
+    assert st.vy == pytest.approx(vy, abs=0.02)
     # the CoG moves on a circle of radius hypot(R, ...) with sideslip beta = atan(vy / vx)
-    beta = math.atan2(VEH.lr_m * r, v)
-    speed = math.hypot(v, VEH.lr_m * r)
+    beta = math.atan2(vy, v)
+    speed = math.hypot(v, vy)
     rc = speed / r
     yaw = r * st.stamp
     course = yaw + beta
