@@ -2,7 +2,8 @@
 
 Run: ``python3 bench/bench_planning.py [--tracks DIR] [--repeat N]``. Prints one line per measurement: wall-clock
 and process CPU time (the planner is single-threaded numpy / plain Python; on a shared machine the CPU time is
-the fairer number). Target: ``plan_path`` median <= 2 ms on a full FSG map of 250 cones.
+the fairer number). Target: ``plan_path`` median <= 2 ms on a full FSG map of 250 cones. The layouts with
+hairpins tighter than the car can steer show the cost of the curvature-limited line where it is used.
 """
 
 from __future__ import annotations
@@ -74,6 +75,14 @@ def main() -> None:
         samples, valid = time_plans(tr, unknown, params, 1)
         print(
             f"plan_path no colour {name:27s} {len(tr.cones_xy):4d} cones  {percentiles(samples)}  "
+            f"valid {valid / len(samples):.0%}"
+        )
+    print("# plan_path on layouts with hairpins tighter than the car steers (the curvature-limited line)")
+    for name in ("fssim/thin.yaml", "eufs_sim/Hairpin_02_03_2023.csv", "pacsim/FSS19.yaml"):
+        tr = load_track(tracks / name)
+        samples, valid = time_plans(tr, tr.colors, params, args.repeat)
+        print(
+            f"plan_path colour   {name:28s} {len(tr.cones_xy):4d} cones  {percentiles(samples)}  "
             f"valid {valid / len(samples):.0%}"
         )
     print("# minimum-curvature raceline and QSS limit lap time (full grip), closed layouts")

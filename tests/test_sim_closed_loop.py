@@ -33,24 +33,8 @@ def test_there_are_closed_tracks_in_every_format():
     assert {Path(c).parts[0] for c in CLOSED} == {"pacsim", "eufs_sim", "track_database", "fssim"}
 
 
-# The planner loses the path in these two layouts' tightest hairpins (U-turns of ~4 m radius): known, open.
-KNOWN_HAIRPIN_FAILURES = {"fssim/thin.yaml", "eufs_sim/Hairpin_02_03_2023.csv"}
-# Clips one cone on its exit of the tight left-right after the estimation noise retune: known, open.
-KNOWN_CONE_CLIP = {"pacsim/FSS19.yaml"}
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "track",
-    [
-        pytest.param(t, marks=pytest.mark.xfail(reason="planner loses the path in a 4 m hairpin", strict=True))
-        if t in KNOWN_HAIRPIN_FAILURES
-        else pytest.param(t, marks=pytest.mark.xfail(reason="clips one cone", strict=False))
-        if t in KNOWN_CONE_CLIP
-        else t
-        for t in CLOSED
-    ],
-)
+@pytest.mark.parametrize("track", CLOSED)
 def test_autocross_lap_with_ideal_perception(track):
     settings = load_settings()
     tr = load_track(TRACKS / track)

@@ -176,11 +176,14 @@ def point_distances(points: np.ndarray, xy: np.ndarray, closed: bool = False) ->
     a = xy if closed else xy[:-1]
     b = np.roll(xy, -1, axis=0) if closed else xy[1:]
     d = b - a
-    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
-    rel = points[:, None, :] - a[None, :, :]
-    t = np.clip(np.einsum("pij,ij->pi", rel, d) / L2, 0.0, 1.0)
-    c = rel - t[..., None] * d[None, :, :]
-    return np.sqrt(np.min(np.einsum("pij,pij->pi", c, c), axis=1))
+    dx, dy = d[:, 0], d[:, 1]
+    L2 = np.maximum(dx * dx + dy * dy, 1e-12)
+    rx = points[:, 0:1] - a[:, 0]
+    ry = points[:, 1:2] - a[:, 1]
+    t = np.clip((rx * dx + ry * dy) / L2, 0.0, 1.0)
+    cx = rx - t * dx
+    cy = ry - t * dy
+    return np.sqrt(np.min(cx * cx + cy * cy, axis=1))
 
 
 def signed_offsets(points: np.ndarray, xy: np.ndarray, closed: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -197,16 +200,20 @@ def signed_offsets(points: np.ndarray, xy: np.ndarray, closed: bool = False) -> 
     a = xy if closed else xy[:-1]
     b = np.roll(xy, -1, axis=0) if closed else xy[1:]
     d = b - a
-    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
-    rel = points[:, None, :] - a[None, :, :]
-    t = np.clip(np.einsum("pij,ij->pi", rel, d) / L2, 0.0, 1.0)
-    c = rel - t[..., None] * d[None, :, :]
-    dist2 = np.einsum("pij,pij->pi", c, c)
+    dx, dy = d[:, 0], d[:, 1]
+    L2 = np.maximum(dx * dx + dy * dy, 1e-12)
+    # (P, M) arrays per coordinate: fewer and smaller temporaries than (P, M, 2) ones
+    rx = points[:, 0:1] - a[:, 0]
+    ry = points[:, 1:2] - a[:, 1]
+    t = np.clip((rx * dx + ry * dy) / L2, 0.0, 1.0)
+    cx = rx - t * dx
+    cy = ry - t * dy
+    dist2 = cx * cx + cy * cy
     i = np.argmin(dist2, axis=1)
     rows = np.arange(len(points))
     seg = np.sqrt(L2)
     s0 = np.concatenate([[0.0], np.cumsum(seg)])
     s = s0[i] + t[rows, i] * seg[i]
-    cross = d[i, 0] * rel[rows, i, 1] - d[i, 1] * rel[rows, i, 0]
+    cross = dx[i] * ry[rows, i] - dy[i] * rx[rows, i]
     off = np.sign(cross) * np.sqrt(dist2[rows, i])
     return s, off

@@ -53,12 +53,15 @@ def walk(
     max_turn_rad: float,
     turn_weight_m: float,
     first_max_m: float,
+    max_tangent_turn_rad: float | None = None,
 ) -> np.ndarray:
     """Order candidate centre points from the car forward: a greedy walk with heading continuity.
 
     Each step goes to the unvisited point that minimises ``distance + turn_weight * |turn|`` among the points
     within ``max_step_m`` whose direction from the current point turns by less than ``max_turn_rad``. A point's
-    own tangent (if given) must point the same way as the walk. Points within 1 m of a visited point are
+    own tangent (if given) must point the same way as the walk: the first point's within ``max_turn_rad`` of the
+    heading, every later one's within ``max_tangent_turn_rad`` of the walk (the crossings of a hairpin fan out
+    from its apex cone, so their tangents turn faster than the walk). Points within 1 m of a visited point are
     dropped (near duplicates).
 
     Args:
@@ -68,6 +71,8 @@ def walk(
         horizon_m: stop once the walk is this long [m].
         max_step_m, max_turn_rad, turn_weight_m: step limits and turn cost [m/rad].
         first_max_m: the first point must lie within this distance of the start [m].
+        max_tangent_turn_rad: largest angle between a later point's tangent and the walk [rad] (None:
+            ``max_turn_rad``).
 
     Returns:
         Indices of ``points`` in walk order (possibly empty).
@@ -78,6 +83,7 @@ def walk(
     px, py = float(position[0]), float(position[1])
     hx, hy = math.cos(heading), math.sin(heading)
     cos_turn = math.cos(max_turn_rad)
+    cos_tan = math.cos(max_turn_rad if max_tangent_turn_rad is None else max_tangent_turn_rad)
     X, Y = points[:, 0], points[:, 1]
     # first point: any direction within 90 degrees of the heading
     vx, vy = X - px, Y - py
@@ -136,7 +142,7 @@ def walk(
             cost_k = d + turn_weight_m * acos(c if c < 1.0 else 1.0)
             if has_t:
                 tc = txs[k] * hx + tys[k] * hy
-                if tc <= cos_turn:
+                if tc <= cos_tan:
                     continue
                 cost_k += 0.5 * turn_weight_m * acos(tc if tc < 1.0 else 1.0)
             if cost_k < best_cost:

@@ -265,7 +265,17 @@ class MissionLogic(abc.ABC):
     # ----------------------------------------------------------------------------------- helpers
     def _local(self, inp: MissionInput, v_cap: float) -> _Plan | None:
         """The local planner's path ahead of the car."""
-        res: PlannedPath = plan_path(inp.cones_xy, inp.colors, np.array([inp.x, inp.y]), inp.yaw, self.pp)
+        last = self._last_safe
+        previous = last.xy if last is not None and last.kind in ("centerline", "boundary") else None
+        res: PlannedPath = plan_path(
+            inp.cones_xy,
+            inp.colors,
+            np.array([inp.x, inp.y]),
+            inp.yaw,
+            self.pp,
+            previous=previous,
+            speed_mps=max(inp.v_mps, 0.0),
+        )
         if not res.valid:
             self._fail_reason = res.reason
             return None

@@ -14,8 +14,22 @@ class CenterlineParams(Params):
 
     min_width_m: float = param(2.0, 0.5, 10.0, "m", "narrowest blue-yellow edge taken as a track crossing")
     max_width_m: float = param(7.5, 1.0, 20.0, "m", "widest blue-yellow edge taken as a track crossing")
+    fan_max_width_m: float = param(
+        9.5,
+        1.0,
+        25.0,
+        "m",
+        "widest one that shares a cone with a narrower crossing (the fan of a wide hairpin)",
+    )
     max_step_m: float = param(7.0, 1.0, 20.0, "m", "longest step between two centre points of the walk")
     max_turn_rad: float = param(0.9, 0.1, 3.0, "rad", "largest heading change between two steps")
+    max_tangent_turn_rad: float = param(
+        1.4,
+        0.1,
+        3.0,
+        "rad",
+        "largest angle of a crossing's track direction to the walk (a hairpin's fan)",
+    )
     turn_weight_m: float = param(4.0, 0.0, 50.0, "m/rad", "walk cost of a heading change, per radian")
     first_point_max_m: float = param(9.0, 1.0, 30.0, "m", "farthest first centre point from the car")
     start_behind_m: float = param(2.5, 0.0, 10.0, "m", "the walk starts this far behind the car")
@@ -36,6 +50,44 @@ class BoundaryParams(Params):
     max_virtual: int = param(3, 0, 20, "", "virtual cones in a row before a boundary ends")
     min_real_fraction: float = param(0.5, 0.0, 1.0, "", "share of real cones a valid boundary needs")
     first_cone_max_m: float = param(8.0, 1.0, 30.0, "m", "farthest first cone from the car")
+
+
+class LocalLineParams(Params):
+    """Curvature-limited local path: a centre path sharper than the car can steer is shifted inside the lane."""
+
+    trigger_curvature_1pm: float = param(
+        0.28, 0.05, 2.0, "1/m", "a centre path sharper than this is re-optimised inside the lane"
+    )
+    narrow_width_m: float = param(
+        2.8, 0.0, 10.0, "m", "so is one where the lane is narrower (the line keeps to the middle of it)"
+    )
+    trigger_offset_m: float = param(
+        0.3, 0.05, 5.0, "m", "so is the centre path when the previous path beside the car is this far off it"
+    )
+    max_curvature_1pm: float = param(
+        0.2, 0.05, 2.0, "1/m", "the re-optimised path stays under this curvature where the lane allows"
+    )
+    max_centre_curvature_1pm: float = param(
+        0.6,
+        0.1,
+        3.0,
+        "1/m",
+        "a lane whose centre is sharper than this (tighter than any hairpin) is not valid",
+    )
+    stitch_m: float = param(
+        1.0, 0.0, 10.0, "m", "the new path keeps the previous one up to this far past the car"
+    )
+    stitch_tolerance_m: float = param(
+        0.5, 0.05, 5.0, "m", "a car farther than this from the previous path starts the new one where it is"
+    )
+    clearance_m: float = param(
+        1.0, 0.5, 3.0, "m", "distance kept to the boundary lines and cones (half the car width, cone, margin)"
+    )
+    outside_clearance_m: float = param(
+        1.3, 0.5, 3.0, "m", "the same on the outside of a turn, where the car's front corner swings out"
+    )
+    ds_m: float = param(1.0, 0.3, 5.0, "m", "station spacing of the optimisation")
+    iterations: int = param(8, 1, 50, "", "most Gauss-Newton steps")
 
 
 class RacelineParams(Params):
@@ -84,6 +136,7 @@ class PlanningParams(Params):
     map_max_age_s: float = param(2.0, 0.1, 60.0, "s", "older map: use the local memory")
     centerline: CenterlineParams = CenterlineParams()
     boundaries: BoundaryParams = BoundaryParams()
+    local_line: LocalLineParams = LocalLineParams()
     raceline: RacelineParams = RacelineParams()
     speed: SpeedParams = SpeedParams()
     memory: MemoryParams = MemoryParams()

@@ -4,8 +4,10 @@
 input. It tries the colour-aware Delaunay centreline first (:mod:`autonomy.planning.centerline`) and falls back
 to the colour-free boundary planner (:mod:`autonomy.planning.boundaries`) when colours are missing or wrong or
 the centreline is short. Either lane is smoothed with a spline, resampled and checked: long enough, no sharper
-than a track allows, and no cone on the path. Bad input never raises: the result has ``valid`` false and a
-``reason``.
+than a track allows, and no cone on the path. Where the centre is sharper than the car can steer (a tight
+hairpin) or the car follows a line off it, the path is the curvature-limited line inside the lane
+(:mod:`autonomy.planning.local_line`), stitched to the previous plan; the lane is still checked on its centre.
+Bad input never raises: the result has ``valid`` false and a ``reason``.
 """
 
 from __future__ import annotations
@@ -18,9 +20,13 @@ import numpy as np
 from autonomy.msgs import ConeColor
 from autonomy.planning.boundaries import grow_boundaries
 from autonomy.planning.centerline import delaunay_centerline
-from autonomy.planning.geometry import arc_length, signed_offsets, smooth
+from autonomy.planning.geometry import arc_length, point_distances, signed_offsets, smooth
 from autonomy.planning.lane import LaneEstimate
-from autonomy.planning.params import PlanningParams
+from autonomy.planning.local_line import curvature_limited_path
+from autonomy.planning.params import LocalLineParams, PlanningParams
+
+# plain ints: comparing arrays with the enum members costs a conversion every time
+_UNKNOWN, _BLUE, _YELLOW = int(ConeColor.UNKNOWN), int(ConeColor.BLUE), int(ConeColor.YELLOW)
 
 _CAR_CLEARANCE_M = 0.85  # a cone nearer the path than this would touch the car (half width + cone radius)
 _BOUNDARY_TOLERANCE_M = 0.6  # boundary cones lie within this of half the lane width from the centre path
@@ -59,6 +65,19 @@ class PlannedPath:
         return float(arc_length(self.xy)[-1]) if len(self.xy) > 1 else 0.0
 
 
+def _previous(previous: np.ndarray | None) -> np.ndarray | None:
+    """The previous path as (P >= 2, 2) finite floats, or None (a malformed one is ignored)."""
+    if previous is None:
+        return None
+    try:
+        prev = np.asarray(previous, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if prev.ndim != 2 or prev.shape[1] != 2 or len(prev) < 2 or not np.isfinite(prev).all():
+        return None
+    return prev
+
+
 def _invalid(reason: str, kind: str = "centerline") -> PlannedPath:
     return PlannedPath(valid=False, reason=reason, kind=kind)
 
@@ -69,6 +88,8 @@ def plan_path(
     position: np.ndarray,
     heading: float,
     params: PlanningParams | None = None,
+    previous: np.ndarray | None = None,
+    speed_mps: float = 0.0,
 ) -> PlannedPath:
     """Plan the centre path ahead of the car from the cones around it.
 
@@ -78,6 +99,9 @@ def plan_path(
         position: (2,) car position [m] in the cones' frame.
         heading: car yaw [rad] in the cones' frame.
         params: planner settings (defaults if None).
+        previous: (P, 2) the path planned last time, in the same frame, or None. Where the path leaves the
+            centre to stay drivable (a hairpin) it continues this one from the car on.
+        speed_mps: the car's speed; such a path swerves no harder than the car can at the speed it can have.
 
     Returns:
         A :class:`PlannedPath` in the frame of the input. ``valid`` is false (with ``reason``) for fewer than
@@ -99,6 +123,13 @@ def plan_path(
         return _invalid(f"position must be (2,), got {pos.shape}")
     if not (np.isfinite(cones).all() and np.isfinite(pos).all() and math.isfinite(yaw)):
         return _invalid("non-finite input (NaN or inf)")
+    prev = _previous(previous)
+    try:
+        v0 = max(float(speed_mps), 0.0)
+    except (TypeError, ValueError):
+        v0 = 0.0
+    if not math.isfinite(v0):
+        v0 = 0.0
     if cones.shape[0] < 4:
         return _invalid(f"fewer than two cones per side ({cones.shape[0]} cones)")
     # keep the cones near the car, and not far behind it
@@ -111,12 +142,12 @@ def plan_path(
         return _invalid(f"fewer than two cones per side ({cones.shape[0]} cones near the car)")
     reach = min(p.horizon_m, float(np.max(lon)) - 2.0)
     # orange cones mark zones on both sides: no colour cue for the sides
-    side_cols = np.where((cols == ConeColor.BLUE) | (cols == ConeColor.YELLOW), cols, ConeColor.UNKNOWN)
+    side_cols = np.where((cols == _BLUE) | (cols == _YELLOW), cols, _UNKNOWN)
     reasons: list[str] = []
     best: PlannedPath | None = None
     lane = delaunay_centerline(cones, side_cols, pos, yaw, p.horizon_m, p.centerline)
     if lane.ok:
-        res = _finish(lane, cones, pos, yaw, p)
+        res = _finish(lane, cones, pos, yaw, p, prev, v0)
         if res.valid and res.length_m >= 0.6 * reach:
             return res
         if res.valid:
@@ -127,7 +158,7 @@ def plan_path(
         reasons.append(f"centerline: {lane.reason}")
     lane_b = grow_boundaries(cones, side_cols, pos, yaw, p.horizon_m, p.boundaries)
     if lane_b.ok:
-        res_b = _finish(lane_b, cones, pos, yaw, p)
+        res_b = _finish(lane_b, cones, pos, yaw, p, prev, v0)
         if res_b.valid and (best is None or res_b.length_m > best.length_m + 1.0):
             best = res_b
         elif not res_b.valid:
@@ -139,8 +170,49 @@ def plan_path(
     return _invalid("; ".join(reasons), "boundary")
 
 
+def _median(values: np.ndarray) -> float:
+    """``np.median`` of a short 1-D array, without its overhead."""
+    v = sorted(values.tolist())
+    n = len(v)
+    return float(v[n // 2]) if n % 2 else float(np.mean([v[n // 2 - 1], v[n // 2]]))
+
+
+def _narrowest(left: np.ndarray, right: np.ndarray) -> float:
+    """Narrowest gap of the lane [m]: the least distance from a cone of one side to the other side's line."""
+    gaps = [math.inf]
+    for a, b in ((left, right), (right, left)):
+        if len(a) and len(b) >= 2:
+            gaps.append(float(np.min(point_distances(a, b))))
+    return min(gaps)
+
+
+def _needs_line(
+    centre: np.ndarray,
+    kappa: np.ndarray,
+    s: np.ndarray,
+    pos: np.ndarray,
+    previous: np.ndarray | None,
+    p: LocalLineParams,
+) -> bool:
+    """The centre path is sharper than ``p.trigger_curvature_1pm`` beyond its first metre, or the previous path
+    (the one the car follows) is more than ``p.trigger_offset_m`` off it beside the car."""
+    if np.any((np.abs(kappa) > p.trigger_curvature_1pm) & (s > 1.0)):
+        return True
+    if previous is None or len(previous) < 2:
+        return False
+    d = previous - pos
+    q = previous[int(np.argmin(np.einsum("ij,ij->i", d, d)))]
+    return bool(point_distances(q.reshape(1, 2), centre)[0] > p.trigger_offset_m)
+
+
 def _finish(
-    lane: LaneEstimate, cones: np.ndarray, pos: np.ndarray, yaw: float, p: PlanningParams
+    lane: LaneEstimate,
+    cones: np.ndarray,
+    pos: np.ndarray,
+    yaw: float,
+    p: PlanningParams,
+    previous: np.ndarray | None = None,
+    speed_mps: float = 0.0,
 ) -> PlannedPath:
     """Smooth, resample and check a lane estimate."""
     c = lane.centre
@@ -150,26 +222,57 @@ def _finish(
         # the lane starts ahead of the car: the path starts at the car, 1 m behind it
         h = np.array([math.cos(yaw), math.sin(yaw)])
         c = np.vstack([pos - h, pos, c[np.hypot(*(c - pos).T) > 1.0]])
-    xy, kappa = smooth(c, p.speed.ds_m, smoothing_m=0.15)
+    centre, kappa = smooth(c, p.speed.ds_m, smoothing_m=0.15)
 
     def failed(reason: str) -> PlannedPath:
         return PlannedPath(left=lane.left, right=lane.right, valid=False, reason=reason, kind=lane.kind)
 
-    if len(xy) < 2:
+    if len(centre) < 2:
         return failed("path too short (one point)")
-    s = arc_length(xy)
+    xy, kappa_centre = centre, kappa
+    s = s_centre = arc_length(xy)
+    width = _median(lane.width) if len(lane.width) else 3.5
+    narrow = _narrowest(lane.left, lane.right) < p.local_line.narrow_width_m
+    if narrow or _needs_line(centre, kappa, s, pos, previous, p.local_line):
+        # a centre path sharper than the car can steer, a car that follows a line off it, or a lane so narrow
+        # that the car belongs in the middle of its room: a line that uses the width of the lane (outside,
+        # apex, outside) and continues the one the car is on
+        line = curvature_limited_path(
+            centre,
+            lane.left,
+            lane.right,
+            cones,
+            pos,
+            previous,
+            width,
+            p.speed.ds_m,
+            p.local_line,
+            speed_mps=speed_mps,
+            lateral_accel_mps2=p.lateral_accel_mps2,
+            decel_mps2=p.decel_mps2,
+        )
+        if line is not None and len(line[0]) >= 2:
+            xy, kappa = line
+            s = arc_length(xy)
     # keep the path up to just before the first point that is too sharp or passes a cone
     cut, why = float(s[-1]), ""
     sharp = np.flatnonzero((np.abs(kappa) > p.max_curvature_1pm) & (s > 1.0))
     if sharp.size:
         cut, why = float(s[sharp[0]]) - 1.0, f"too sharp ({abs(float(kappa[sharp[0]])):.2f} 1/m)"
+    if xy is not centre:
+        # the lane itself must be a track's: a centre sharper than the tightest hairpin's is a cone cloud's
+        bent = np.flatnonzero(
+            (np.abs(kappa_centre) > p.local_line.max_centre_curvature_1pm) & (s_centre > 1.0)
+        )
+        if bent.size and float(s_centre[bent[0]]) - 1.0 < cut:
+            k_bent = abs(float(kappa_centre[bent[0]]))
+            cut, why = float(s_centre[bent[0]]) - 1.0, f"centre too sharp ({k_bent:.2f} 1/m)"
     step = max(1, int(round(1.0 / p.speed.ds_m)))
     coarse = xy[::step]
     if len(coarse) < 2:
         coarse = xy[[0, -1]]
     # a cone inside the lane (not one of its boundary cones) means the lane is not a track: the car would hit
     # it or the "boundaries" are a cone cloud. Cut the path before it.
-    width = float(np.median(lane.width)) if len(lane.width) else 3.5
     inside_m = max(_CAR_CLEARANCE_M, 0.5 * width - _BOUNDARY_TOLERANCE_M)
     used = lane.used[(lane.used >= 0) & (lane.used < len(cones))]
     unused = np.ones(len(cones), bool)
@@ -177,9 +280,21 @@ def _finish(
     s_c, off_c = signed_offsets(cones, coarse)
     d = np.abs(off_c)
     inner = (s_c > 0.5) & (s_c < float(s[-1]) - 0.5)
-    blocking = ((d < _CAR_CLEARANCE_M) | (unused & (d < inside_m))) & inner
+    if xy is centre:
+        blocking = ((d < _CAR_CLEARANCE_M) | (unused & (d < inside_m))) & inner
+        s_blocking = s_c
+    else:
+        # the lane test (a cone inside it, or on its centre) is about the centre; the car's clearance about both
+        sub = centre[::step] if len(centre) > 2 * step else centre
+        s_m, off_m = signed_offsets(cones, sub)
+        d_m = np.abs(off_m)
+        inner_m = (s_m > 0.5) & (s_m < float(s_centre[-1]) - 0.5)
+        on_centre = ((d_m < _CAR_CLEARANCE_M) | (unused & (d_m < inside_m))) & inner_m
+        on_line = (d < _CAR_CLEARANCE_M) & inner
+        blocking = on_centre | on_line
+        s_blocking = np.where(on_centre, np.where(on_line, np.minimum(s_m, s_c), s_m), s_c)
     if blocking.any():
-        s_block = float(np.min(s_c[blocking])) - 1.5
+        s_block = float(np.min(s_blocking[blocking])) - 1.5
         if s_block < cut:
             cut, why = s_block, f"{int(blocking.sum())} cone(s) on the lane"
     # the boundary cones must stay on their side of the path: where one crosses, the lane ends

@@ -123,7 +123,11 @@ REAL = [
 @pytest.mark.skipif(not TRACKS.is_dir(), reason="shared/tracks not found")
 @pytest.mark.parametrize("name", REAL)
 def test_real_track_sensor_view(name: str):
-    """Every 6 m along the true centreline, with the cones a 20 m / 120 degree sensor sees."""
+    """Every 6 m along the true centreline, with the cones a 20 m / 120 degree sensor sees.
+
+    The path near the car follows the true centreline within 0.5 m, or, where it leaves the centre to stay
+    drivable in a tight turn, keeps at least 0.85 m (half the car and a cone) from every cone and 1.5 m from
+    the centre."""
     tr = _load(name)
     c = tr.centerline
     h = headings(c, closed=True)
@@ -136,7 +140,9 @@ def test_real_track_sensor_view(name: str):
             continue
         ok += 1
         near = res.xy[np.hypot(*(res.xy - c[i]).T) < 10.0]
-        close += float(np.max(point_distances(near, c, closed=True))) < 0.5
+        off_centre = float(np.max(point_distances(near, c, closed=True)))
+        clear = float(np.min(point_distances(tr.cones_xy, near)))
+        close += off_centre < 0.5 or (off_centre < 1.5 and clear >= 0.85)
     assert ok >= 0.95 * n
     assert close >= 0.97 * ok
 

@@ -1,0 +1,220 @@
+"""The curvature-limited line of tight hairpins (autonomy.planning.local_line) and its use in plan_path."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from autonomy.msgs import ConeColor
+from autonomy.planning.centerline import crossing_edges, delaunay_centerline
+from autonomy.planning.geometry import arc_length, normals, point_distances, resample
+from autonomy.planning.local_line import _box_qp, curvature_limited_path, stitch_offsets
+from autonomy.planning.params import LocalLineParams, PlanningParams
+from autonomy.planning.path import plan_path
+from autonomy.vehicle.params import VehicleParams
+
+BLUE, YELLOW = int(ConeColor.BLUE), int(ConeColor.YELLOW)
+TRACKS = Path(__file__).resolve().parents[3] / "shared" / "tracks"
+# the car's tightest turn: tan(max steer) / wheelbase [1/m]
+CAR_MAX_CURVATURE = math.tan(VehicleParams().max_steer_rad) / VehicleParams().wheelbase_m
+
+
+def bend(theta: float, r_c: float, width: float, spacing: float = 2.5) -> tuple[np.ndarray, ...]:
+    """A left bend: straight along +x to the origin, an arc of ``theta`` about (0, r_c), a straight exit.
+
+    Returns:
+        ``(centreline (M, 2), cones (N, 2), colors (N,))``, blue on the left, yellow on the right.
+    """
+    a = np.linspace(0.0, theta, 60)
+    arc = np.column_stack([r_c * np.sin(a), r_c - r_c * np.cos(a)])
+    d = np.array([math.cos(theta), math.sin(theta)])
+    entry = np.column_stack([np.linspace(-20.0, 0.0, 40), np.zeros(40)])[:-1]
+    exit_ = arc[-1] + np.outer(np.linspace(0.0, 20.0, 40)[1:], d)
+    c = resample(np.vstack([entry, arc, exit_]), 0.25)
+    n = normals(c)
+    left = resample(c + n * width / 2, spacing)
+    right = resample(c - n * width / 2, spacing)
+    cones = np.vstack([left, right])
+    colors = np.concatenate([np.full(len(left), BLUE), np.full(len(right), YELLOW)])
+    return c, cones, colors
+
+
+def turned(xy: np.ndarray) -> float:
+    """Heading change along a path [rad]."""
+    h = np.unwrap(np.arctan2(np.diff(xy[:, 1]), np.diff(xy[:, 0])))
+    return float(h[-1] - h[0])
+
+
+def test_hairpin_tighter_than_the_car_is_driven_on_a_line_inside_the_lane():
+    """A 120 degree bend of 2.5 m centre radius (0.4 1/m, FSG's smallest 9 m outer diameter): the centre is
+    sharper than the car steers (0.28 1/m), the line through the lane is not."""
+    _, cones, colors = bend(2.1, 2.5, 4.0)
+    res = plan_path(cones, colors, np.array([-10.0, 0.0]), 0.0)
+    assert res.valid, res.reason
+    s = arc_length(res.xy)
+    assert res.length_m > 30.0
+    assert turned(res.xy) > 1.5
+    assert float(np.max(np.abs(res.curvature[s > 1.0]))) < 0.9 * CAR_MAX_CURVATURE
+    # half the car, a cone and a margin from every cone
+    assert float(np.min(point_distances(cones, res.xy))) > 1.0
+
+
+def test_without_the_line_the_path_ends_before_the_hairpin():
+    """The same bend with the line switched off: the centre path is cut where it gets too sharp."""
+    _, cones, colors = bend(2.1, 2.5, 4.0)
+    p = PlanningParams()
+    p.local_line.trigger_curvature_1pm = 2.0
+    res = plan_path(cones, colors, np.array([-10.0, 0.0]), 0.0, p)
+    assert res.length_m < 15.0 and abs(turned(res.xy)) < 0.5
+
+
+def test_gentle_track_keeps_the_centre_path():
+    """A 10 m radius bend is within the car's reach: no line, the path is the one without it."""
+    _, cones, colors = bend(1.5, 10.0, 3.5, spacing=4.0)
+    res = plan_path(cones, colors, np.array([-10.0, 0.0]), 0.0)
+    p = PlanningParams()
+    p.local_line.trigger_curvature_1pm = 2.0
+    centre = plan_path(cones, colors, np.array([-10.0, 0.0]), 0.0, p)
+    assert res.valid and res.length_m > 30.0
+    assert res.xy.shape == centre.xy.shape and np.array_equal(res.xy, centre.xy)
+
+
+def test_narrow_gap_is_passed_nearer_its_middle():
+    """A 3 m lane with one cone 0.5 m inside it (a 2.5 m gap): the line keeps more room to that cone than the
+    centre path through the crossing midpoints does."""
+    x = np.arange(-5.0, 40.0, 3.0)
+    left = np.column_stack([x, np.full(len(x), 1.5)])
+    right = np.column_stack([x + 1.5, np.full(len(x), -1.5)])
+    inside = (right[:, 0] > 14.0) & (right[:, 0] < 16.0)
+    right[inside, 1] = -1.0
+    cones = np.vstack([left, right])
+    colors = np.concatenate([np.full(len(left), BLUE), np.full(len(right), YELLOW)])
+    res = plan_path(cones, colors, np.zeros(2), 0.0)
+    p = PlanningParams()
+    p.local_line.narrow_width_m = 0.0
+    centre = plan_path(cones, colors, np.zeros(2), 0.0, p)
+    assert res.valid and centre.valid
+    room = float(point_distances(right[inside], res.xy)[0])
+    assert room > float(point_distances(right[inside], centre.xy)[0]) + 0.05
+    assert room > 1.1  # half the car (0.7), the cone (0.114) and a margin
+
+
+def test_line_continues_the_previous_plan_beside_the_car():
+    """Stitching: the line beside the car lies on the previous path (here 0.3 m right of the centre)."""
+    c, cones, colors = bend(2.1, 2.5, 4.0)
+    ref = resample(c[c[:, 0] < 5.0], 0.5)
+    previous = ref[ref[:, 0] > -14.0] - np.array([0.0, 0.3])
+    car = np.array([-8.0, -0.25])
+    p = PlanningParams()
+    out = curvature_limited_path(
+        ref[ref[:, 0] > -11.0],
+        cones[colors == BLUE],
+        cones[colors == YELLOW],
+        cones,
+        car,
+        previous,
+        4.0,
+        0.5,
+        p.local_line,
+    )
+    assert out is not None
+    xy, _ = out
+    near = xy[np.abs(xy[:, 0] - car[0]) < 0.6]
+    assert len(near) >= 2 and np.allclose(near[:, 1], -0.3, atol=0.08)
+
+
+def test_stitching_refuses_a_previous_path_far_from_the_car():
+    stations = np.column_stack([np.arange(3.0), np.zeros(3)])
+    nrm = np.tile([0.0, 1.0], (3, 1))
+    previous = np.column_stack([np.arange(-5.0, 5.0), np.full(10, 2.0)])
+    assert stitch_offsets(stations, nrm, previous, np.zeros(2), 0.0, 0.5) is None
+    near = stitch_offsets(stations, nrm, previous - [0.0, 1.8], np.zeros(2), 0.0, 0.5)
+    assert near is not None and np.allclose(near, 0.2)
+
+
+def test_fast_car_gets_no_sharp_swerve_right_ahead():
+    """At 10 m/s the car can turn no sharper than 6 / 100 = 0.06 1/m before it has braked: the line's first
+    metres respect what the speed it can have there allows."""
+    c, cones, colors = bend(2.1, 2.5, 4.0)
+    car = np.array([-9.0, 0.0])
+    ref = resample(c[(c[:, 0] > -11.0) & ((c[:, 0] < 5.0) | (c[:, 1] > 0.5))], 0.5)
+    params = LocalLineParams()
+    out = curvature_limited_path(
+        ref,
+        cones[colors == BLUE],
+        cones[colors == YELLOW],
+        cones,
+        car,
+        None,
+        4.0,
+        0.5,
+        params,
+        speed_mps=10.0,
+    )
+    assert out is not None
+    xy, kappa = out
+    s = arc_length(xy)
+    s_car = float(s[np.argmin(np.hypot(*(xy - car).T))])
+    ahead = (s > s_car) & (s < s_car + 2.0)
+    v2 = 100.0 - 2.0 * 6.0 * (s[ahead] - s_car)
+    assert np.all(np.abs(kappa[ahead]) <= 6.0 / v2 + 0.03)
+
+
+@pytest.mark.skipif(
+    not (TRACKS / "eufs_sim/Hairpin_02_03_2023.csv").exists(), reason="shared/tracks not found"
+)
+def test_wide_hairpin_fan_crossings_are_accepted():
+    """The eufs Hairpin layout, 7.6 to 8.6 m across its apex, with the car at the turn in: the crossings that
+    fan out from the apex cones are longer than max_width_m; those sharing a cone with a narrower crossing
+    still count, so the walk goes round the hairpin."""
+    from autonomy.sim.track import load_track
+
+    tr = load_track(TRACKS / "eufs_sim/Hairpin_02_03_2023.csv")
+    car, yaw = np.array([12.1, -0.3]), -0.5
+    cones, colors = tr.cones_xy, tr.colors
+    p = PlanningParams().centerline
+    blue, yellow = crossing_edges(cones, colors, p.min_width_m, p.max_width_m, p.fan_max_width_m)
+    w = np.hypot(*(cones[blue] - cones[yellow]).T)
+    assert np.any(w > p.max_width_m) and np.all(w <= p.fan_max_width_m)
+    lane = delaunay_centerline(cones, colors, car, yaw, 40.0, p)
+    assert lane.ok and turned(lane.centre) < -1.5
+    narrow = p.model_copy(update={"fan_max_width_m": p.max_width_m})
+    short = delaunay_centerline(cones, colors, car, yaw, 40.0, narrow)
+    assert not short.ok or turned(short.centre) > -1.0
+    res = plan_path(cones, colors, car, yaw)
+    assert res.valid and res.length_m > 15.0
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_box_qp_matches_a_general_solver(seed: int):
+    rng = np.random.default_rng(seed)
+    m = 10
+    a = rng.normal(size=(m, m))
+    H = a @ a.T + 0.1 * np.eye(m)
+    g = rng.normal(size=m) * 3.0
+    lo, hi = -rng.uniform(0.0, 1.0, m), rng.uniform(0.0, 1.0, m)
+    lo[rng.random(m) < 0.3] = 0.0
+    hi[2] = lo[2] = 0.0
+    x = _box_qp(H, g, lo, hi)
+    ref = minimize(
+        lambda v: 0.5 * v @ H @ v - g @ v,
+        np.zeros(m),
+        jac=lambda v: H @ v - g,
+        bounds=list(zip(lo, hi, strict=True)),
+        method="L-BFGS-B",
+        options={"ftol": 1e-15, "gtol": 1e-12},
+    )
+    assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)
+    assert 0.5 * x @ H @ x - g @ x <= ref.fun + 1e-7
+
+
+def test_short_or_bad_paths_give_no_line():
+    p = LocalLineParams()
+    cones = np.zeros((0, 2))
+    assert (
+        curvature_limited_path(np.zeros((2, 2)), cones, cones, cones, np.zeros(2), None, 3.5, 0.5, p) is None
+    )
