@@ -98,14 +98,14 @@ class RacelineParams(Params):
     iterations: int = param(12, 1, 50, "", "most QP solves, each about the previous line")
     max_step_m: float = param(0.8, 0.1, 5.0, "m", "trust region: largest lateral shift per iteration")
     grip_scale: float = param(
-        0.5, 0.3, 1.0, "", "share of the tyre grip the raceline speed uses", tunable=True
+        0.85, 0.3, 1.0, "", "share of the tyre grip the raceline speed uses", tunable=True
     )
 
 
 class SpeedParams(Params):
     """Speed profile limits of the planned paths (the QSS lap time uses the car's full grip instead)."""
 
-    accel_mps2: float = param(6.0, 0.5, 20.0, "m/s^2", "longitudinal acceleration budget", tunable=True)
+    accel_mps2: float = param(8.0, 0.5, 20.0, "m/s^2", "longitudinal acceleration budget", tunable=True)
     ds_m: float = param(0.5, 0.1, 5.0, "m", "spacing of the published path points")
     exit_hold_m: float = param(
         3.0, 0.0, 20.0, "m", "a turn's curvature limits the speed this far past its end", tunable=True
@@ -123,7 +123,7 @@ class MemoryParams(Params):
 class PlanningParams(Params):
     max_speed_mps: float = param(8.0, 0.5, 30.0, "m/s", "speed cap while the map is unknown", tunable=True)
     lateral_accel_mps2: float = param(6.0, 1.0, 20.0, "m/s^2", "lateral acceleration budget", tunable=True)
-    decel_mps2: float = param(6.0, 1.0, 20.0, "m/s^2", "braking budget", tunable=True)
+    decel_mps2: float = param(8.0, 1.0, 20.0, "m/s^2", "braking budget", tunable=True)
     rate_hz: float = param(10.0, 1.0, 50.0, "Hz")
     horizon_m: float = param(40.0, 5.0, 200.0, "m", "length of the planned path ahead of the car")
     crop_radius_m: float = param(35.0, 5.0, 200.0, "m", "cones farther than this from the car are ignored")
