@@ -37,22 +37,24 @@ class _Follower:
     def __init__(self, world: SimWorld) -> None:
         self.world = world
         self._i = 0
+        cl = world.track.centerline
+        self._cx, self._cy = cl[:, 0].tolist(), cl[:, 1].tolist()
 
     def publish_vehicle(self, now, inputs, wheels, steering) -> None:  # noqa: ANN001
         pass
 
     def actuators(self, now: float) -> ActuatorRequest:
-        car, cl = self.world.car, self.world.track.centerline
-        n = len(cl)
+        car, cx, cy = self.world.car, self._cx, self._cy
+        n = len(cx)
         x, y = car.x, car.y
         best, bi = math.inf, self._i
         for k in range(-3, 12):
             j = (self._i + k) % n
-            d = (cl[j, 0] - x) ** 2 + (cl[j, 1] - y) ** 2
+            d = (cx[j] - x) ** 2 + (cy[j] - y) ** 2
             if d < best:
                 best, bi = d, j
         self._i = bi
-        tx, ty = cl[(bi + 12) % n]
+        tx, ty = cx[(bi + 12) % n], cy[(bi + 12) % n]
         ang = math.atan2(ty - y, tx - x) - car.yaw
         ang = math.atan2(math.sin(ang), math.cos(ang))
         torque = 300.0 if car.speed < 8.0 else 0.0

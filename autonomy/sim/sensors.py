@@ -285,6 +285,8 @@ class ImuSim:
             raise ValueError(f"imu.lever_arm_m must be 3 finite numbers [m], got {params.lever_arm_m!r}")
         self._lever = lever
         self._last: tuple[float, float] | None = None  # (stamp, yaw rate) of the previous sample
+        self._noise: list[float] = []
+        self._k = 0
 
     def sample(self, snap: DynamicsSnapshot, stamp: float) -> Imu | None:
         """One IMU sample captured at ``stamp``.
@@ -310,17 +312,22 @@ class ImuSim:
         if p.dropout > 0.0 and self._rng.random() < p.dropout:
             return None
         lx, ly, _ = self._lever
-        n = self._rng.standard_normal(6)
+        if self._k + 6 > len(self._noise):  # noise in blocks: one numpy call per 1024 samples
+            self._noise = self._rng.standard_normal(6144).tolist()
+            self._k = 0
+        k = self._k
+        self._k = k + 6
+        n0, n1, n2, n3, n4, n5 = self._noise[k : k + 6]
         ba, bg = self.accel_bias_mps2, self.gyro_bias_radps
         sa, sg = p.accel_noise_mps2, p.gyro_noise_radps
         return Imu(
             stamp,
-            ax - r * r * lx - r_dot * ly + ba[0] + sa * n[0],
-            ay - r * r * ly + r_dot * lx + ba[1] + sa * n[1],
-            GRAVITY_MPS2 + ba[2] + sa * n[2],
-            bg[0] + sg * n[3],
-            bg[1] + sg * n[4],
-            r + bg[2] + sg * n[5],
+            ax - r * r * lx - r_dot * ly + ba[0] + sa * n0,
+            ay - r * r * ly + r_dot * lx + ba[1] + sa * n1,
+            GRAVITY_MPS2 + ba[2] + sa * n2,
+            bg[0] + sg * n3,
+            bg[1] + sg * n4,
+            r + bg[2] + sg * n5,
         )
 
 
@@ -337,6 +344,8 @@ class WheelSpeedSim:
         """
         self.params = params
         self._rng = np.random.default_rng(seed)
+        self._noise: list[float] = []
+        self._k = 0
 
     def sample(self, snap: DynamicsSnapshot, stamp: float) -> WheelSpeeds | None:
         """One wheel-speed sample captured at ``stamp``.
@@ -355,10 +364,14 @@ class WheelSpeedSim:
             return None
         if p.dropout > 0.0 and self._rng.random() < p.dropout:
             return None
-        n = self._rng.standard_normal(4) * p.noise_rpm
-        out = [
-            0.0 if v == 0.0 else min(max(v + float(e), 0.0), p.max_rpm) for v, e in zip(rpm, n, strict=True)
-        ]
+        n = self._noise
+        if self._k + 4 > len(n):  # draw the noise in blocks: one numpy call per 1024 samples, not per sample
+            n = self._noise = (self._rng.standard_normal(4096) * p.noise_rpm).tolist()
+            self._k = 0
+        k = self._k
+        self._k = k + 4
+        hi = p.max_rpm
+        out = [0.0 if v == 0.0 else min(max(v + n[k + i], 0.0), hi) for i, v in enumerate(rpm)]
         return WheelSpeeds(stamp, out[0], out[1], out[2], out[3])
 
 

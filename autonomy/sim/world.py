@@ -172,6 +172,7 @@ class SimWorld(Node):
         self._start_pose = (track.start_xy[0], track.start_xy[1], track.start_yaw)
         self._ebs_official = False
         self._steer_msg: msgs.SteeringAngle | None = None
+        self._inputs_msg: msgs.VehicleInputs | None = None
         self._build_sensors()
 
     # ----------------------------------------------------------------------------------------- setup
@@ -186,6 +187,7 @@ class SimWorld(Node):
         self.r_imu = _Rate(1.0 / sp.imu.rate_hz)
         self.r_wheels = _Rate(1.0 / sp.wheels.rate_hz)
         self.r_steer = _Rate(1.0 / sp.steering.rate_hz)
+        self.r_vcu = _Rate(0.01)
         self.r_gt = _Rate(1.0 / 50.0)
         self.r_judge = _Rate(0.1)
         self.r_trace = _Rate(1.0 / self.simp.trace_rate_hz)
@@ -209,7 +211,7 @@ class SimWorld(Node):
             self.io = DirectVehicleIO(self.bus)
         t = rt.now()
         self.t = t
-        for r in (self.r_imu, self.r_wheels, self.r_steer, self.r_gt, self.r_judge, self.r_trace):
+        for r in (self.r_imu, self.r_wheels, self.r_steer, self.r_vcu, self.r_gt, self.r_judge, self.r_trace):
             r.next_t = t
         if self.lidar is not None:
             self.r_lidar.next_t = t
@@ -382,7 +384,10 @@ class SimWorld(Node):
             if "wheel_speed_freeze" in self._active_faults:
                 wheels = msgs.WheelSpeeds(t, *self._frozen.setdefault("wheels", wheels)[1:])  # type: ignore[misc]
             if wheels is not None and self._steer_msg is not None:
-                io.publish_vehicle(t, self._inputs(t), wheels, self._steer_msg)
+                # the switches and the RES come with the VCU status frame, every 10 ms (ADS-DV cycle)
+                if self.r_vcu.due(t) or self._inputs_msg is None:
+                    self._inputs_msg = self._inputs(t)
+                io.publish_vehicle(t, self._inputs_msg, wheels, self._steer_msg)
         if imu_due:
             imu = self.imu.sample(snap, t)
             if imu is not None:

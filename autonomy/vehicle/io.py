@@ -77,6 +77,7 @@ class DirectVehicleIO:
         self._comms_lost = False
         self._closed = False
         self._steer_stamp = -math.inf
+        self._inputs: VehicleInputs | None = None
         self._silent = False
 
     def silence(self, on: bool = True) -> None:
@@ -90,7 +91,9 @@ class DirectVehicleIO:
     ) -> None:
         if self._closed or self._silent:
             return
-        self.bus.publish(topics.VEHICLE_INPUTS, inputs)
+        if inputs is not self._inputs:  # the VCU status comes every 10 ms, the wheel speeds faster
+            self._inputs = inputs
+            self.bus.publish(topics.VEHICLE_INPUTS, inputs)
         self.bus.publish(topics.WHEELS, wheels)
         if steering.stamp != self._steer_stamp:  # the steering sensor runs slower than the wheel speeds
             self._steer_stamp = steering.stamp
