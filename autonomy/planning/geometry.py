@@ -169,10 +169,15 @@ def project(xy: np.ndarray, p: np.ndarray, closed: bool = False) -> tuple[int, f
     return i, float(t[i]), s, lat
 
 
-def point_distances(points: np.ndarray, xy: np.ndarray, closed: bool = False) -> np.ndarray:
-    """Distance [m] of each of ``points`` (P, 2) to the polyline ``xy`` (M, 2), vectorised."""
-    if len(xy) == 1:
-        return np.hypot(*(points - xy[0]).T)
+def _segment_residuals(
+    points: np.ndarray, xy: np.ndarray, closed: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each point against each segment of the polyline.
+
+    Returns ``(dx, dy, L2)`` of the segments (M',) and ``(rx, ry, t, dist2)`` (P, M'): the point relative to
+    the segment start, the clipped projection parameter and the squared distance to the segment. (P, M')
+    arrays per coordinate: fewer and smaller temporaries than (P, M', 2) ones.
+    """
     a = xy if closed else xy[:-1]
     b = np.roll(xy, -1, axis=0) if closed else xy[1:]
     d = b - a
@@ -183,7 +188,15 @@ def point_distances(points: np.ndarray, xy: np.ndarray, closed: bool = False) ->
     t = np.clip((rx * dx + ry * dy) / L2, 0.0, 1.0)
     cx = rx - t * dx
     cy = ry - t * dy
-    return np.sqrt(np.min(cx * cx + cy * cy, axis=1))
+    return dx, dy, L2, rx, ry, t, cx * cx + cy * cy
+
+
+def point_distances(points: np.ndarray, xy: np.ndarray, closed: bool = False) -> np.ndarray:
+    """Distance [m] of each of ``points`` (P, 2) to the polyline ``xy`` (M, 2), vectorised."""
+    if len(xy) == 1:
+        return np.hypot(*(points - xy[0]).T)
+    dist2 = _segment_residuals(points, xy, closed)[-1]
+    return np.sqrt(np.min(dist2, axis=1))
 
 
 def signed_offsets(points: np.ndarray, xy: np.ndarray, closed: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -197,18 +210,7 @@ def signed_offsets(points: np.ndarray, xy: np.ndarray, closed: bool = False) -> 
     Returns:
         ``(s (P,) [m], offset (P,) [m])``.
     """
-    a = xy if closed else xy[:-1]
-    b = np.roll(xy, -1, axis=0) if closed else xy[1:]
-    d = b - a
-    dx, dy = d[:, 0], d[:, 1]
-    L2 = np.maximum(dx * dx + dy * dy, 1e-12)
-    # (P, M) arrays per coordinate: fewer and smaller temporaries than (P, M, 2) ones
-    rx = points[:, 0:1] - a[:, 0]
-    ry = points[:, 1:2] - a[:, 1]
-    t = np.clip((rx * dx + ry * dy) / L2, 0.0, 1.0)
-    cx = rx - t * dx
-    cy = ry - t * dy
-    dist2 = cx * cx + cy * cy
+    dx, dy, L2, rx, ry, t, dist2 = _segment_residuals(points, xy, closed)
     i = np.argmin(dist2, axis=1)
     rows = np.arange(len(points))
     seg = np.sqrt(L2)
