@@ -42,7 +42,7 @@ from autonomy.estimation.simdrive import (  # noqa: E402
     map_metrics,
     simulate_drive,
 )
-from autonomy.msgs import ConeDetections  # noqa: E402
+from autonomy.msgs import ConeDetections, SteeringAngle  # noqa: E402
 from autonomy.sim.params import SensorsParams  # noqa: E402
 from autonomy.vehicle.params import VehicleParams  # noqa: E402
 
@@ -184,34 +184,21 @@ def bench_ekf_micro() -> None:
 def bench_near_the_limit() -> None:
     """EKF on the simulator's car near the grip limit (see the module docstring)."""
     from autonomy.estimation.params import EkfParams
-    from autonomy.sim.dynamics import VehicleSim
-    from autonomy.sim.sensors import ImuSim, SteeringSim, WheelSpeedSim
+    from autonomy.estimation.simdrive import limit_drive
 
     vp, sp = VehicleParams(), SensorsParams()
-    car = VehicleSim(vp, 0.0, 0.0, 0.0)
-    imu, wheels, steering = ImuSim(sp.imu, 1), WheelSpeedSim(sp.wheels, 2), SteeringSim(sp.steering, 3)
     ekf = OdometryEkf(EkfParams(), vp, sp, (0.0, 0.0, 0.0), t0=0.0)
-    dt, t, k = 0.005, 0.0, 0
     vy_err: list[float] = []
     kin_err: list[float] = []
     vx_err: list[float] = []
     steer_cpu: list[float] = []
     max_ay = 0.0
-    while t < 12.0:
-        go = t > 2.0
-        torque = max(0.0, 200.0 + 600.0 * (12.0 - car.vx)) if go else 0.0
-        steer = 0.14 * math.sin(0.6 * (t - 4.0)) if t > 4.0 else 0.0
-        car.step(dt, steer, torque, 0.0 if go else 1.0, False)
-        t += dt
-        k += 1
-        snap = car.state()
-        ekf.process(imu.sample(snap, t))
-        ekf.process(wheels.sample(snap, t))
-        if k % 2 == 0:
-            msg = steering.sample(snap, t)
+    for t, car, messages in limit_drive(vp, sp):
+        for msg in messages:
             c0 = time.thread_time()
             ekf.process(msg)
-            steer_cpu.append(time.thread_time() - c0)
+            if isinstance(msg, SteeringAngle):
+                steer_cpu.append(time.thread_time() - c0)
         vx_err.append(abs(float(ekf.x[3]) - car.vx))
         if t > 4.5 and abs(car.ay) > 8.0:
             max_ay = max(max_ay, abs(car.ay))

@@ -13,6 +13,7 @@ This is a test fixture of the estimation stage, not the project's simulator (``a
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -747,3 +748,37 @@ def run_estimator(
         slam_times,
         est,
     )
+
+
+def limit_drive(
+    vehicle: VehicleParams, sensors: SensorsParams, seconds: float = 12.0
+) -> Iterator[tuple[float, Any, list[Any]]]:
+    """The simulator's car (``autonomy.sim``) driven near the grip limit, with its sensor models.
+
+    2 s at staging, a full-torque launch (the front wheels spin), then from 4 s a slow steering sine at about
+    12 m/s that reaches ~13 m/s^2 lateral. Yields, every 5 ms step, ``(t, car, messages)``: the sim time [s],
+    the :class:`~autonomy.sim.dynamics.VehicleSim` (ground truth) and the sensor messages of that step (IMU,
+    wheel speeds, and the steering angle every other step; a dropped sample is None).
+    """
+    from autonomy.sim.dynamics import VehicleSim
+    from autonomy.sim.sensors import ImuSim, SteeringSim, WheelSpeedSim
+
+    car = VehicleSim(vehicle, 0.0, 0.0, 0.0)
+    imu, wheels, steering = (
+        ImuSim(sensors.imu, 1),
+        WheelSpeedSim(sensors.wheels, 2),
+        SteeringSim(sensors.steering, 3),
+    )
+    dt, t, k = 0.005, 0.0, 0
+    while t < seconds:
+        go = t > 2.0
+        torque = max(0.0, 200.0 + 600.0 * (12.0 - car.vx)) if go else 0.0
+        steer = 0.14 * math.sin(0.6 * (t - 4.0)) if t > 4.0 else 0.0
+        car.step(dt, steer, torque, 0.0 if go else 1.0, False)
+        t += dt
+        k += 1
+        snap = car.state()
+        out = [imu.sample(snap, t), wheels.sample(snap, t)]
+        if k % 2 == 0:
+            out.append(steering.sample(snap, t))
+        yield t, car, out

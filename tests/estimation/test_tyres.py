@@ -9,10 +9,10 @@ import pytest
 
 from autonomy.estimation.ekf import OdometryEkf
 from autonomy.estimation.params import EkfParams
+from autonomy.estimation.simdrive import limit_drive
 from autonomy.estimation.tyres import AxleSlipModel, inverse_magic_formula
 from autonomy.sim.dynamics import VehicleSim
 from autonomy.sim.params import SensorsParams
-from autonomy.sim.sensors import ImuSim, SteeringSim, WheelSpeedSim
 from autonomy.vehicle.params import VehicleParams
 
 VP = VehicleParams()
@@ -75,24 +75,12 @@ def test_lateral_velocity_near_the_limit_on_the_simulators_dynamics() -> None:
     velocity (l_r r) is off by almost 1 m/s; the EKF with tyre slip stays within 0.02 m/s, the spinning wheels
     are gated out, and the dead reckoning stays within 0.3 m over 120 m."""
     sp = SensorsParams()
-    car = VehicleSim(VP, 0.0, 0.0, 0.0)
-    imu, wheels, steering = ImuSim(sp.imu, 1), WheelSpeedSim(sp.wheels, 2), SteeringSim(sp.steering, 3)
     ekf = OdometryEkf(EkfParams(), VP, sp, (0.0, 0.0, 0.0), t0=0.0)
-    dt, t, k = 0.005, 0.0, 0
     vy_err, kin_err, vx_err = [], [], []
     max_ay = 0.0
-    while t < 12.0:
-        go = t > 2.0
-        torque = max(0.0, 200.0 + 600.0 * (12.0 - car.vx)) if go else 0.0
-        steer = 0.14 * math.sin(0.6 * (t - 4.0)) if t > 4.0 else 0.0
-        car.step(dt, steer, torque, 0.0 if go else 1.0, False)
-        t += dt
-        k += 1
-        snap = car.state()
-        ekf.process(imu.sample(snap, t))
-        ekf.process(wheels.sample(snap, t))
-        if k % 2 == 0:
-            ekf.process(steering.sample(snap, t))
+    for t, car, messages in limit_drive(VP, sp):
+        for msg in messages:
+            ekf.process(msg)
         vx_err.append(ekf.x[3] - car.vx)
         if t > 4.5 and abs(car.ay) > 8.0:
             max_ay = max(max_ay, abs(car.ay))
