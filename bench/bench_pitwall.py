@@ -1,15 +1,20 @@
 """Pit wall under load: the control loop's period jitter and the API latency with many telemetry clients.
 
 Run: ``python3 bench/bench_pitwall.py [--seconds 15] [--clients 10] [--browsers] [--nice N]
-[--track pacsim/FSG21.yaml]``.
+[--client-cpus 1] [--track pacsim/FSG21.yaml]``.
 
 ``fsd serve``'s app runs in-process (uvicorn in a thread, simulation in real time, no viser, no MQTT). The
 car is started (GO) and, once it drives, two phases of ``--seconds`` each are measured:
 
 1. idle: no telemetry client, no API request;
 2. loaded: ``--clients`` WebSocket clients reading ``/ws`` at 20 Hz (or, with ``--browsers``, that many
-   headless chromium pages of the pit wall, which is heavy on a 2-core machine) and one client calling the
-   read endpoints at 10 Hz.
+   headless chromium pages of the pit wall, each counting its telemetry messages) and one client calling
+   the read endpoints at 10 Hz.
+
+On the car the pit-wall browsers run on the crew's laptops, not on the car computer. ``--client-cpus 1``
+models that on one host: the clients and their chromium processes are pinned to CPU 1, the stack to the
+others. Without it ten chromium pages and the stack share two cores, and the stack is starved (chromium
+sets its own renderer priorities, so ``--nice`` does not help).
 
 Printed: the wall-clock phases the runtime gave the nodes and the telemetry, the ControlNode's step start
 times (wall clock) as period jitter |dt - period| (p50, p99, max; target p99 <= 5 ms), how often the OS
@@ -141,21 +146,47 @@ def api_latencies(base: str, seconds: float) -> list[float]:
     return out
 
 
-def load_clients(port: int, n: int, seconds: float, browsers: bool, out: Any, nice: int = 0) -> None:
+# Injected before the page's own script: the arrival time (Date.now(), epoch milliseconds) of every telemetry
+# message on the page's WebSocket (/ws; not viser's, in the embedded 3D view), read back after the measuring
+# window to give each page's telemetry rate.
+COUNT_WS_MESSAGES = """
+window.__fsdWsStamps = [];
+const NativeWebSocket = window.WebSocket;
+window.WebSocket = class extends NativeWebSocket {
+  constructor(...args) {
+    super(...args);
+    if (new URL(this.url).pathname === "/ws") {
+      this.addEventListener("message", (ev) => {
+        if (JSON.parse(ev.data).type === "telemetry") window.__fsdWsStamps.push(Date.now());
+      });
+    }
+  }
+};
+"""
+
+
+def load_clients(
+    port: int, n: int, seconds: float, browsers: bool, out: Any, nice: int = 0, cpus: set[int] | None = None
+) -> None:
     """In a separate process (no GIL shared with the server): ``n`` clients, then the API poller.
 
-    ``nice`` > 0 lowers the CPU priority of this process and its chromium children (the pit wall's
-    browsers run on other machines; here they share the cores with the car's stack).
+    ``nice`` > 0 lowers the CPU priority of this process and its chromium children, and ``cpus`` (a set of
+    CPU numbers) pins them to those cores (the pit wall's browsers run on other machines; here they share
+    the host with the car's stack). Chromium sets its renderers' priorities itself, so only the pinning
+    keeps them off the stack's cores.
 
     Puts ``(per-client telemetry rates [msg/s], API latencies [s], t0, t1)`` on ``out``, ``t0..t1`` the
     measuring window in ``time.perf_counter`` (CLOCK_MONOTONIC: the same clock in both processes).
     """
     if nice > 0:
         os.nice(nice)
+    if cpus:
+        os.sched_setaffinity(0, cpus)
     base = f"http://127.0.0.1:{port}"
     stop = threading.Event()
     clients: list[WsClient] = []
     pw = browser = None
+    pages: list[Any] = []
     if browsers:
         from playwright.sync_api import sync_playwright
 
@@ -171,20 +202,27 @@ def load_clients(port: int, n: int, seconds: float, browsers: bool, out: Any, ni
             ],
         )
         for _ in range(n):
-            browser.new_page(viewport={"width": 1366, "height": 768}).goto(base + "/")
+            page = browser.new_page(viewport={"width": 1366, "height": 768})
+            page.add_init_script(COUNT_WS_MESSAGES)
+            page.goto(base + "/")
+            pages.append(page)
     else:
         clients = [WsClient(f"ws://127.0.0.1:{port}/ws", stop) for _ in range(n)]
         for c in clients:
             c.start()
     time.sleep(1.0)
-    t0 = time.perf_counter()
+    t0, w0 = time.perf_counter(), time.time()
     lat = api_latencies(base, seconds)
-    t1 = time.perf_counter()
+    t1, w1 = time.perf_counter(), time.time()
     stop.set()
+    rates = []
+    for page in pages:
+        st = np.array(page.evaluate("window.__fsdWsStamps") or [], dtype=float) / 1e3
+        st = st[(st >= w0) & (st < w1)]
+        rates.append((len(st) - 1) / (st[-1] - st[0]) if len(st) > 1 else 0.0)
     if browser is not None and pw is not None:
         browser.close()
         pw.stop()
-    rates = []
     for c in clients:
         st = np.array(c.stamps)
         st = st[(st >= t0) & (st < t1)]
@@ -204,7 +242,19 @@ def main() -> int:
         default=0,
         help="niceness of the load clients (e.g. 10: they yield the CPU to the stack, as if on other machines)",
     )
+    ap.add_argument(
+        "--client-cpus",
+        default="",
+        help="comma-separated CPUs for the load clients (and their chromium processes); the stack gets the "
+        "others. Models pit-wall laptops that are not the car computer. Default: none (all share every core)",
+    )
     args = ap.parse_args()
+    client_cpus = {int(c) for c in args.client_cpus.split(",") if c.strip()}
+    stack_cpus = set(os.sched_getaffinity(0)) - client_cpus
+    if client_cpus and not stack_cpus:
+        ap.error("--client-cpus leaves no CPU for the stack")
+    if client_cpus:
+        os.sched_setaffinity(0, stack_cpus)
 
     settings = load_settings().updated(
         {"telemetry.enabled": False, "record.enabled": False}, only_tunable=False
@@ -244,7 +294,8 @@ def main() -> int:
         ctx = multiprocessing.get_context("spawn")
         queue = ctx.Queue()
         proc = ctx.Process(
-            target=load_clients, args=(port, args.clients, args.seconds, args.browsers, queue, args.nice)
+            target=load_clients,
+            args=(port, args.clients, args.seconds, args.browsers, queue, args.nice, client_cpus or None),
         )
         proc.start()
         try:
@@ -260,6 +311,8 @@ def main() -> int:
         kind = "chromium pages" if args.browsers else "WebSocket clients"
         if args.nice > 0:
             kind += f" (nice {args.nice})"
+        if client_cpus:
+            kind += f" (on CPU {sorted(client_cpus)}, the stack on CPU {sorted(stack_cpus)})"
         print(f"pit wall bench: {args.track}, autocross, real time, control period {period * 1e3:.1f} ms")
         print(
             f"  load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (other processes distort the numbers)"
@@ -274,12 +327,10 @@ def main() -> int:
         print(f"  control step start jitter, {args.clients} {kind}: {loaded}  (target p99 <= 5 ms)")
         print(f"  OS preemption, idle: {idle_preempt}")
         print(f"  OS preemption, loaded: {loaded_preempt}")
-        if rates:
-            print(
-                f"  telemetry per client [msg/s]: min {min(rates):.2f} mean {np.mean(rates):.2f} (ws_rate_hz 20)"
-            )
-        else:
-            print(f"  telemetry: {args.clients} pit-wall pages (each with its own WebSocket) were connected")
+        print(
+            f"  telemetry per {'page' if args.browsers else 'client'} [msg/s]: min {min(rates):.2f} "
+            f"mean {np.mean(rates):.2f} (ws_rate_hz 20)"
+        )
         print(
             f"  API latency over {len(lat_ms)} GETs: median {np.median(lat_ms):.2f} ms, p95 "
             f"{np.percentile(lat_ms, 95):.2f} ms, max {lat_ms.max():.2f} ms"
