@@ -8,6 +8,7 @@ whole mission headless in lockstep and returns the summary that ``fsd sim`` prin
 from __future__ import annotations
 
 import asyncio
+import bisect
 import csv
 import gc
 import json
@@ -149,12 +150,15 @@ def build_sim(
 
 
 class _Accuracy:
-    """Pose error of the stack's estimate against ground truth, sampled at every published pose."""
+    """Pose error of the stack's estimate against ground truth, sampled at every published pose, and the
+    error of the odometry alone (the EKF's dead reckoning, without SLAM) at the same instants."""
 
     def __init__(self, rt: Runtime, world: SimWorld) -> None:
         self.world = world
+        self.bus = rt.bus
         self.sq: list[float] = []
-        self.odom_sq: list[float] = []
+        self.odom_t: list[float] = []
+        self.odom_err: list[float] = []
         rt.bus.on(topics.POSE, self._on_pose)
 
     def _on_pose(self, _topic: Any, msg: Any) -> None:
@@ -162,9 +166,22 @@ class _Accuracy:
         if self.world.car.distance_m <= 0.0:
             return
         self.sq.append((msg.x - car.x) ** 2 + (msg.y - car.y) ** 2)
+        odom = self.bus.latest(topics.ODOM)
+        if odom is not None:
+            self.odom_t.append(msg.stamp)
+            self.odom_err.append(math.hypot(odom.x - car.x, odom.y - car.y))
 
     def pose_rmse(self) -> float | None:
         return round(math.sqrt(float(np.mean(self.sq))), 4) if self.sq else None
+
+    def odom_drift_first_lap(self) -> float | None:
+        """Position error of the odometry alone at the end of the first timed lap [m] (None without a lap)."""
+        judge = self.world.judge
+        t0 = judge.start_time_s
+        if t0 is None or not judge.lap_times_s or not self.odom_t:
+            return None
+        i = bisect.bisect_right(self.odom_t, t0 + judge.lap_times_s[0]) - 1
+        return round(self.odom_err[i], 4) if i >= 0 else None
 
 
 def map_rmse(cone_map: Any, track: Track) -> tuple[float | None, int, int]:
@@ -232,6 +249,7 @@ async def run_sim_async(settings: Settings, track: Track, mission: Mission, opts
         "realtime_factor": round(rt.now() / wall, 2) if wall > 0 else None,
         "latency_ms": rt.latency_summary(),
         "pose_rmse_m": acc.pose_rmse(),
+        "odom_drift_lap_m": acc.odom_drift_first_lap(),
         "map_rmse_m": mrmse,
         "map_cones": 0 if cone_map is None else int(len(cone_map.xy)),
         "map_duplicates": dups,

@@ -63,8 +63,8 @@ _FIRST_COLUMNS = [
     "run_id", "track_id", "track_kind", "mission", "seed", "perception", "ok", "status", "completed", "error",
     "laps", "lap_times_s", "best_lap_s", "timed_lap_s", "total_time_s", "limit_lap_time_s", "lap_time_ratio",
     "cones_hit", "off_course", "penalty_s", "stopped_in_zone", "dnf_reason", "final_as_state", "pose_rmse_m",
-    "map_rmse_m", "map_cones", "map_duplicates", "map_missing", "sim_time_s", "wall_time_s", "realtime_factor",
-    "eval_wall_s",
+    "odom_drift_lap_m", "map_rmse_m", "map_cones", "map_duplicates", "map_missing", "sim_time_s", "wall_time_s",
+    "realtime_factor", "eval_wall_s",
 ]
 _LAST_COLUMNS = ["track_file", "trace_file"]
 

@@ -752,6 +752,11 @@ class Judge:
         return None
 
     @property
+    def start_time_s(self) -> float | None:
+        """When the timing started (first crossing of the start line) [s], None before."""
+        return self._t_start
+
+    @property
     def penalty_s(self) -> float:
         """Time penalties [s]: cones down or out, plus off course where it is not a DNF."""
         off = 0.0 if self._off_course_dnf else OFF_COURSE_PENALTY_S * self.off_course
