@@ -217,6 +217,7 @@ def associate(
     color_penalty: float = 2.0,
     min_pose_cov: np.ndarray | None = None,
     radius_m: float = 30.0,
+    taken_min_separation_m: float | None = None,
 ) -> Association:
     """Pair one frame's detections with landmarks (see the module docstring).
 
@@ -231,6 +232,8 @@ def associate(
         min_pose_cov: floor on the diagonal of the pose covariance used for gating in the second pass and
             for the new-detection test (None: no floor).
         radius_m: only landmarks this close to the pose are considered.
+        taken_min_separation_m: a detection at least this far [m] from the landmarks paired in this frame,
+            and outside the new-landmark gate of every other landmark, is new (None: only the gate decides).
 
     Returns:
         The Association.
@@ -292,8 +295,18 @@ def associate(
         # a second pass only pays when the first one's gates were wide or it had to drop pairs
         if di.size < 2 or not (n_drop_pass or wide):
             break
-    # detections incompatible with every landmark (distances of the last pass)
-    is_new = d2.min(axis=1) > chi2_gate(new_prob, 2)
+    # detections incompatible with every landmark (distances of the last pass). A landmark paired with
+    # another detection of this frame is taken (one cone gives one detection): a detection that is only
+    # near a taken landmark, yet at least ``taken_min_separation_m`` from it, is a second cone (two cones
+    # closer together than the new-landmark gate is wide), not the same one seen twice.
+    new_gate = chi2_gate(new_prob, 2)
+    is_new = d2.min(axis=1) > new_gate
+    if di.size and taken_min_separation_m is not None:
+        free = d2.copy()
+        free[:, lj] = np.inf
+        p_map_final = to_map(p_base, cov_base, cur_pose)[0]
+        sep = np.sqrt(((p_map_final[:, None, :] - L_xy[lj][None, :, :]) ** 2).sum(axis=2)).min(axis=1)
+        is_new |= (free.min(axis=1) > new_gate) & (sep >= taken_min_separation_m)
     is_new[di] = False
     P_out = P_post if di.size else P0.copy()
     return Association(di, near[lj], np.nonzero(is_new)[0], total, P_out, nis0, dropped)

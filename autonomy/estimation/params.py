@@ -96,6 +96,13 @@ class SlamParams(Params):
     gate_prob: float = param(0.999, 0.9, 0.999999, "", "individual compatibility (chi-square, 2 dof)")
     joint_prob: float = param(0.999, 0.9, 0.999999, "", "joint compatibility of one frame's pairings")
     new_landmark_prob: float = param(0.99999, 0.9, 0.9999999, "", "a new cone must be outside this gate")
+    new_landmark_min_separation_m: float = param(
+        1.0,
+        0.3,
+        5.0,
+        "m",
+        "or this far from the cones paired in the same frame and outside the gate of the others",
+    )
     pose_std_xy_m: float = param(0.15, 0.001, 10.0, "m", "pose uncertainty assumed while mapping")
     pose_std_yaw_rad: float = param(0.02, 1e-4, 1.0, "rad", "pose heading uncertainty while mapping")
     loop_pose_std_xy_m: float = param(0.8, 0.01, 20.0, "m", "pose uncertainty near a loop closure")

@@ -617,6 +617,7 @@ class ConeSlam:
                 p.new_landmark_prob,
                 min_pose_cov=floor,
                 radius_m=p.max_range_m + 5.0,
+                taken_min_separation_m=p.new_landmark_min_separation_m,
             )
 
         a = run(p.pose_std_xy_m, p.pose_std_yaw_rad)

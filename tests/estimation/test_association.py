@@ -101,3 +101,24 @@ def test_empty_inputs() -> None:
     xy, cov = observe((0.0, 0.0, 0.0), LM[:4])
     b = associate(xy, cov, (0.0, 0.0, 0.0), pose_cov, np.zeros((0, 2)), np.zeros((0, 2, 2)))
     assert len(b) == 0 and b.new_idx.tolist() == [0, 1, 2, 3]
+
+
+def test_second_cone_beside_a_paired_one_is_new() -> None:
+    # two cones 1.4 m apart (FSE23 has such a pair); only the first is mapped, and the mapping gates are wide
+    # enough that the second lies inside the first's new-landmark gate
+    lm = np.array([[10.0, 1.75]])
+    lm_cov = np.array([np.eye(2) * 0.05**2])
+    pose = (0.0, 0.0, 0.0)
+    pose_cov = np.diag([0.3**2, 0.3**2, 0.02**2])
+    det, det_cov = observe(pose, np.array([[10.0, 1.75], [11.4, 1.75]]), noise=0.0)
+    gate_only = associate(det, det_cov, pose, pose_cov, lm, lm_cov)
+    assert gate_only.det_idx.tolist() == [0] and gate_only.new_idx.tolist() == []
+    a = associate(det, det_cov, pose, pose_cov, lm, lm_cov, taken_min_separation_m=1.0)
+    assert a.det_idx.tolist() == [0] and a.new_idx.tolist() == [1]
+    # the same cone seen twice (a split detection 0.4 m off) stays one cone
+    det2, cov2 = observe(pose, np.array([[10.0, 1.75], [10.4, 1.75]]), noise=0.0)
+    b = associate(det2, cov2, pose, pose_cov, lm, lm_cov, taken_min_separation_m=1.0)
+    assert b.new_idx.tolist() == []
+    # a lone detection 1.4 m from an unpaired landmark is no second cone: the gate alone decides
+    c = associate(det[1:], det_cov[1:], pose, pose_cov, lm, lm_cov, taken_min_separation_m=1.0)
+    assert c.new_idx.tolist() == []
