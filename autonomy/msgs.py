@@ -224,8 +224,13 @@ class ControlCommand:
     """Actuator request.
 
     steer_rad: road-wheel steering angle request [rad], + left. torque_nm: total drive torque at the wheels
-    [N m], >= 0. brake: service brake request as a fraction of full hydraulic pressure, 0..1.
-    target_speed_mps: the speed the controller aims for (for display and logging).
+    [N m], >= 0. brake: service brake request as a fraction of full hydraulic pressure, 0..1 (with a brake
+    balance other than the car's own: the total brake force as a fraction of the force at full pressure on
+    both axles). target_speed_mps: the speed the controller aims for (for display and logging).
+    rear_torque_share: share of ``torque_nm`` on the rear axle, 0..1 (AI2VCU_Drive_F / _R); None: the car's
+    fixed split ``VehicleParams.rear_drive_fraction``. brake_front_share: share of the brake force on the
+    front axle, 0..1 (HYD_PRESS_F_REQ_pct / HYD_PRESS_R_REQ_pct); None: the car's hydraulic balance
+    ``VehicleParams.brake_front_fraction`` (equal pressures). Neither share changes the total.
     """
 
     stamp: float
@@ -233,6 +238,8 @@ class ControlCommand:
     torque_nm: float
     brake: float
     target_speed_mps: float = 0.0
+    rear_torque_share: float | None = None
+    brake_front_share: float | None = None
 
 
 # ---------------------------------------------------------------------------------------------- safety

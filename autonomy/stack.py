@@ -98,7 +98,7 @@ def build_stack(
     if laps is not None:
         mp = mp.model_copy(update={"laps": laps})
     rt.add(PlanningNode(settings.planning, mission, settings.vehicle, mp))
-    rt.add(ControlNode(settings.control, mp, settings.vehicle))
+    rt.add(ControlNode(settings.control, mp.for_mission(mission), settings.vehicle))
     rt.add(SafetyNode(settings.safety))
     if can:
         from autonomy.vehicle.node import CanNode

@@ -35,8 +35,9 @@ def commands(t: float, vx: float) -> tuple[float, float, float, bool]:
     return 0.0, 0.0, 1.0, False
 
 
-def bench(integrator: str, seconds: float, snapshot: bool, repeats: int) -> float:
-    """Best wall time per step [µs] over ``repeats`` runs of ``seconds`` of sim time."""
+def bench(integrator: str, seconds: float, snapshot: bool, repeats: int, shares: bool = False) -> float:
+    """Best wall time per step [µs] over ``repeats`` runs of ``seconds`` of sim time (``shares``: with the
+    controller's axle split, a rear torque share of 0.7 and a front brake share of 0.75, as inputs)."""
     vp = VehicleParams()
     n = round(seconds / DT)
     best = math.inf
@@ -53,7 +54,10 @@ def bench(integrator: str, seconds: float, snapshot: bool, repeats: int) -> floa
         step = sim.step
         state = sim.state
         t0 = time.perf_counter()
-        if snapshot:
+        if shares:
+            for c in cmds:
+                step(DT, c[0], c[1], c[2], c[3], 0.7, 0.75)
+        elif snapshot:
             for c in cmds:
                 step(DT, c[0], c[1], c[2], c[3])
                 state()
@@ -72,11 +76,18 @@ def main() -> None:
     print(
         f"vehicle dynamics, dt = {DT * 1e3:.1f} ms ({1 / DT:.0f} Hz), {args.seconds:.0f} s simulated per run"
     )
-    print(f"{'integrator':<10} {'step [us]':>10} {'RTF':>8} {'step+state() [us]':>18} {'RTF':>8}")
+    print(
+        f"{'integrator':<10} {'step [us]':>10} {'RTF':>8} {'step+state() [us]':>18} {'RTF':>8}"
+        f" {'step, axle shares [us]':>23} {'RTF':>8}"
+    )
     for name in INTEGRATORS:
         us = bench(name, args.seconds, False, args.repeats)
         us_s = bench(name, args.seconds, True, args.repeats)
-        print(f"{name:<10} {us:>10.1f} {DT * 1e6 / us:>7.0f}x {us_s:>18.1f} {DT * 1e6 / us_s:>7.0f}x")
+        us_a = bench(name, args.seconds, False, args.repeats, shares=True)
+        print(
+            f"{name:<10} {us:>10.1f} {DT * 1e6 / us:>7.0f}x {us_s:>18.1f} {DT * 1e6 / us_s:>7.0f}x"
+            f" {us_a:>23.1f} {DT * 1e6 / us_a:>7.0f}x"
+        )
 
 
 if __name__ == "__main__":

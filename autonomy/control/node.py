@@ -1,7 +1,12 @@
 """The control node: path and pose in, actuator requests (CMD) out, every ``1 / control.rate_hz``.
 
 * AS Driving: steering from pure pursuit or the MPC (``MissionParams.controller``), speed from the PID with
-  the speed profile's target and slope as feed-forward. The pose is moved forward to ``now`` with its own
+  the speed profile's target and slope as feed-forward; with the mission's ``torque_split == "load"`` (the
+  default of acceleration and the EBS test) the command carries the axle split of the torque and the brake
+  force (by the axles' grip at the loads estimated from the measured acceleration, pitch-lagged like the
+  car's load transfer). The drive and brake caps are the load split's (the whole car's friction) only once
+  the gated command (CMD_SAFE) is seen to carry the shares to the actuators; until then the fixed split's, so
+  a gate that drops them never overloads an axle. The pose is moved forward to ``now`` with its own
   velocities; the speed comes from the fresher of POSE and ODOM.
 * a stale or invalid path or pose in AS Driving: no torque, brake ``stale_brake``; the steering follows the
   last path when the pose is fresh, else holds.
@@ -43,7 +48,10 @@ class PathFollower:
         self.params = params
         self.mission = mission
         self.vehicle = vehicle
-        self.pid = SpeedPid(params.speed_pid, vehicle)
+        self.pid = SpeedPid(params.speed_pid, vehicle, mission.torque_split or "fixed")
+        self.ax_load_mps2 = 0.0  # [m/s^2] measured acceleration through the car's pitch lag (axle loads)
+        self._shares: tuple[float | None, float | None] = (None, None)
+        self.split_applied = False  # the gated command carries the axle shares (set by the node)
         self.mpc = LateralMpc(params.mpc, vehicle) if mission.controller == "mpc" else None
         self.steer_rad = 0.0
         self._path_id: int | None = None
@@ -120,7 +128,9 @@ class PathFollower:
             )
             lon = self.pid.update(target, v, 0.0, dt)
             steer_i = self.rate_limited(sweep if target > 0.0 else 0.0, dt)
-            return msgs.ControlCommand(now, steer_i, lon.torque_nm, lon.brake, target)
+            return msgs.ControlCommand(
+                now, steer_i, lon.torque_nm, lon.brake, target, lon.rear_torque_share, lon.brake_front_share
+            )
         xy = path.xy
         s = self._arc(path)
         speed = path.speed if len(path.speed) == len(xy) else np.zeros(len(xy))
@@ -148,13 +158,39 @@ class PathFollower:
             pp = pure_pursuit(xy, state.x, state.y, state.yaw, v, p.pure_pursuit, vp, s, cp, kappa_pp)
             steer = pp.steer_rad
         rear_slip = -math.atan2(state.vy - vp.lr_m * state.yaw_rate, max(v, 1.0))
-        slip_max = max_front_slip(vp, v, state.ax, p.front_max_utilisation, rear_slip)
+        slip_max = max_front_slip(vp, v, state.ax, p.front_max_utilisation, rear_slip, (0.8, 0.95), *self._shares)
         lo, hi = front_slip_window(vp, v, state.vy, state.yaw_rate, slip_max)
         steer = max(lo, min(hi, steer))
+        ax_load = self._load_transfer(state.ax, dt)
         lon = self.pid.update(
-            v_ref, v, a_ref, dt, self._lateral_demand(path, s, speed, cp.s, v, state.yaw_rate)
+            v_ref,
+            v,
+            a_ref,
+            dt,
+            self._lateral_demand(path, s, speed, cp.s, v, state.yaw_rate),
+            ax_load,
+            abs(v * state.yaw_rate),
+            self.split_applied,
         )
-        return msgs.ControlCommand(now, self.rate_limited(steer, dt), lon.torque_nm, lon.brake, v_ref)
+        self._shares = (lon.rear_torque_share, lon.brake_front_share)
+        return msgs.ControlCommand(
+            now,
+            self.rate_limited(steer, dt),
+            lon.torque_nm,
+            lon.brake,
+            v_ref,
+            lon.rear_torque_share,
+            lon.brake_front_share,
+        )
+
+    def _load_transfer(self, ax_mps2: float, dt: float) -> float:
+        """The measured acceleration moved through the car's pitch lag: what sets the axle loads now."""
+        if not math.isfinite(ax_mps2):
+            return self.ax_load_mps2
+        tau = self.vehicle.load_transfer_time_constant_s
+        a = 1.0 - math.exp(-max(dt, 0.0) / tau) if tau > 0.0 else 1.0
+        self.ax_load_mps2 += a * (ax_mps2 - self.ax_load_mps2)
+        return self.ax_load_mps2
 
 
 def predict(state: msgs.VehicleState, now: float) -> msgs.VehicleState:
@@ -200,7 +236,7 @@ class ControlNode(Node):
     @classmethod
     def from_settings(cls, settings: Any, mission: msgs.Mission) -> ControlNode:
         """A node configured from the settings tree for ``mission``."""
-        return cls(settings.control, settings.mission(mission), settings.vehicle)
+        return cls(settings.control, settings.mission(mission).for_mission(mission), settings.vehicle)
 
     def _state(self, now: float) -> msgs.VehicleState | None:
         bus, p = self.bus, self.params
@@ -231,6 +267,11 @@ class ControlNode(Node):
         dt = self.period_s if self._last_t is None else max(0.0, now - self._last_t)
         self._last_t = now
         f = self.follower
+        if not f.split_applied:
+            safe = bus.latest(topics.CMD_SAFE)
+            f.split_applied = safe is not None and (
+                safe.rear_torque_share is not None or safe.brake_front_share is not None
+            )
         status = bus.latest(topics.AS_STATUS)
         as_state = status.state if status is not None else None
         path = bus.fresh(topics.PATH, now, p.path_max_age_s)

@@ -456,6 +456,15 @@ class OdometryEkf:
             self.P = 0.5 * (self.P + self.P.T)
         return ok
 
+    def set_axle_split(self, rear_drive_share: float | None, brake_front_share: float | None) -> None:
+        """The axle split the actuators apply now (from the gated command), for the tyre slip model.
+
+        Args:
+            rear_drive_share: rear share of the drive torque; brake_front_share: front share of the brake
+                force; None: the car's fixed split.
+        """
+        self.slip_model.set_split(rear_drive_share, brake_front_share)
+
     def update_imu(self, msg: Imu) -> bool:
         """Take one IMU sample: predict to its stamp, hold its accelerations as inputs, update the gyro.
 

@@ -24,7 +24,15 @@ from autonomy import topics
 from autonomy.estimation.ekf import OdometryEkf
 from autonomy.estimation.params import EstimationParams
 from autonomy.estimation.slam import ConeSlam, KnownMap, LapCounter, Pose, compose, save_map
-from autonomy.msgs import ConeDetections, ConeMap, Imu, SteeringAngle, VehicleState, WheelSpeeds
+from autonomy.msgs import (
+    ConeDetections,
+    ConeMap,
+    ControlCommand,
+    Imu,
+    SteeringAngle,
+    VehicleState,
+    WheelSpeeds,
+)
 from autonomy.runtime import Node, Runtime
 from autonomy.sim.params import SensorsParams
 from autonomy.topics import Subscription
@@ -93,6 +101,13 @@ class Estimator:
                 f"the estimator takes sensor messages and ConeDetections, not {type(msg).__name__}"
             )
         return True
+
+    def set_axle_split(self, cmd: ControlCommand | None) -> None:
+        """Take the axle split of the command that reaches the actuators (None: the car's fixed split)."""
+        if cmd is None:
+            self.ekf.set_axle_split(None, None)
+        else:
+            self.ekf.set_axle_split(cmd.rear_torque_share, cmd.brake_front_share)
 
     def add_all(self, msgs: Iterable[SensorMsg | ConeDetections], now: float) -> None:
         """:meth:`add` each message."""
@@ -253,6 +268,7 @@ class EstimationNode(Node):
         for sub in self._subs:
             for msg in sub.drain():
                 est.add(msg, now)
+        est.set_axle_split(self.bus.latest(topics.CMD_SAFE))
         est.advance(now)
         odom = est.odom_state(now)
         if odom is None:

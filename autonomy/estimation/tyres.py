@@ -11,7 +11,8 @@ reckoning and every controller that reads it. The slip angles, though, follow fr
 
   the front force turned into the tyre frame with the steering angle and the front longitudinal force;
 * axle longitudinal forces from the longitudinal specific force plus drag and rolling resistance, split like
-  the drive (``rear_drive_fraction``) or the brakes (``brake_front_fraction``);
+  the drive or the brakes: the split the controller commands (:meth:`AxleSlipModel.set_split`, from the gated
+  command's axle shares), else the car's ``rear_drive_fraction`` and ``brake_front_fraction``;
 * axle loads: static share plus downforce, minus / plus the longitudinal load transfer ``m a_x h / L`` of a
   pitch-lagged ``a_x`` (``load_transfer_time_constant_s``);
 * the friction circle leaves ``D = sqrt((mu F_z)^2 - F_x^2)`` laterally; the magic formula
@@ -28,7 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autonomy.vehicle.params import VehicleParams
+from autonomy.vehicle.params import VehicleParams, share_or
 
 G = 9.81
 
@@ -106,12 +107,24 @@ class AxleSlipModel:
         self.crr = vehicle.rolling_resistance
         self.k_lt = self.m * vehicle.cog_height_m / vehicle.wheelbase_m
         self.tau_lt = vehicle.load_transfer_time_constant_s
-        self.rear_drive = vehicle.rear_drive_fraction
-        self.brake_front = vehicle.brake_front_fraction
+        self.rear_drive_default = vehicle.rear_drive_fraction
+        self.brake_front_default = vehicle.brake_front_fraction
+        self.rear_drive = self.rear_drive_default
+        self.brake_front = self.brake_front_default
         self.fz_min = 0.02 * self.m * G
         self.force_std_ratio = force_std_ratio
         self.max_utilisation = max_utilisation
         self.ax_lt_mps2 = 0.0
+
+    def set_split(self, rear_drive_share: float | None, brake_front_share: float | None) -> None:
+        """The axle split the actuators apply now (the gated command's shares).
+
+        Args:
+            rear_drive_share: the rear axle's share of the drive torque; brake_front_share: the front axle's
+                share of the brake force; None or a non-finite value: the car's fixed split; clamped to 0..1.
+        """
+        self.rear_drive = share_or(rear_drive_share, self.rear_drive_default)
+        self.brake_front = share_or(brake_front_share, self.brake_front_default)
 
     def update_load_transfer(self, ax_mps2: float, dt_s: float) -> None:
         """Advance the pitch-lagged longitudinal acceleration by ``dt_s`` towards ``ax_mps2``."""

@@ -8,7 +8,9 @@ Driving; otherwise it keeps planning so the path can be shown, and the controlle
 * acceleration: a straight line fitted to the lane's cones; full speed to the finish line 75 m after the
   start line, then brake to a stop in the stop zone.
 * skidpad: the FSG figure-8 (D4) placed on the two circle centres fitted to the cones; right, right, left,
-  left, exit; stop.
+  left, exit; stop. The circles are driven on the tightest line the inner cone ring leaves (shorter laps at
+  the same lateral acceleration), joined by clothoid transitions, at ``skidpad_grip_scale`` of the friction
+  circle: a known steady circle allows a grip share close to the limit.
 * autocross: one lap on the local planner (:func:`autonomy.planning.plan_path`), stop after the finish line.
 * trackdrive: ``laps`` laps; after the first lap the minimum-curvature raceline on the closed map; stop after
   the last lap. Laps come from the map when it counts them, else from crossings of the start line.
@@ -27,6 +29,7 @@ from __future__ import annotations
 import abc
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -123,6 +126,10 @@ class _Plan:
     v_ref: np.ndarray | None = None  # precomputed speed along the path (raceline), min'ed in
     stop_s: float | None = None  # arc length where the car must stand still
     budgets: bool = True  # apply the planning acceleration budgets (exploration) or the grip share (raceline)
+    grip_scale: float | None = None  # without budgets: the grip share (None: the raceline's)
+    # the profile starts free instead of at the car's speed (a known steady line: the controller closes a speed
+    # lost to the tyres' cornering drag instead of the target sinking with the car)
+    v_start_free: bool = False
 
 
 class LapCounter:
@@ -297,6 +304,7 @@ class MissionLogic(abc.ABC):
             v_ref=last.v_ref,
             stop_s=float(arc_length(last.xy)[-1]) if last.stop_s is None else last.stop_s,
             budgets=last.budgets,
+            grip_scale=last.grip_scale,
         )
 
     def _standstill(self, inp: MissionInput) -> bool:
@@ -341,6 +349,7 @@ class MissionLogic(abc.ABC):
             limits = SpeedLimits.from_vehicle(
                 self.vp,
                 axle_limits=True,
+                split=self.mp.torque_split or "fixed",
                 v_max_mps=plan.v_cap,
                 a_lat_max_mps2=self.pp.lateral_accel_mps2,
                 a_brake_max_mps2=self.pp.decel_mps2,
@@ -350,7 +359,8 @@ class MissionLogic(abc.ABC):
             limits = SpeedLimits.from_vehicle(
                 self.vp,
                 axle_limits=True,
-                grip_scale=self.pp.raceline.grip_scale,
+                split=self.mp.torque_split or "fixed",
+                grip_scale=self.pp.raceline.grip_scale if plan.grip_scale is None else plan.grip_scale,
                 v_max_mps=plan.v_cap,
                 a_brake_max_mps2=self.pp.decel_mps2 * 1.5,
             )
@@ -370,7 +380,8 @@ class MissionLogic(abc.ABC):
         if plan.budgets:
             kappa = _exit_hold(kappa, self.pp.speed.exit_hold_m, self.pp.speed.ds_m)
         kappa = kappa[i0 : i_end + 1]
-        v = speed_profile(ss, kappa, limits, v_start=max(inp.v_mps, 0.0), v_end=v_end)
+        v_start = None if plan.v_start_free else max(inp.v_mps, 0.0)
+        v = speed_profile(ss, kappa, limits, v_start=v_start, v_end=v_end)
         if plan.v_ref is not None:
             v = np.minimum(v, plan.v_ref[i0 : i_end + 1])
         out = np.zeros(n)
@@ -504,44 +515,171 @@ class AccelerationMission(MissionLogic):
 
 
 # ------------------------------------------------------------------------------------------ skidpad
+SMALL_CONE_RADIUS_M = 0.114  # base radius of a small cone (228 mm, handbook)
+
+
+def _clothoid(length_m: float, kappa_end: float, ds_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """A clothoid from the origin heading +x, curvature linear from 0 to ``kappa_end`` over ``length_m``.
+
+    Returns:
+        ``(xy (N, 2), curvature (N,))`` at equally spaced stations at most ``ds_m`` apart (both ends included).
+    """
+    n = max(2, int(math.ceil(length_m / ds_m)) + 1)
+    u = np.linspace(0.0, length_m, n)
+    k = kappa_end * u / max(length_m, 1e-12)
+    um = 0.5 * (u[1:] + u[:-1])
+    thm = 0.5 * kappa_end * um * um / max(length_m, 1e-12)
+    du = np.diff(u)
+    xy = np.zeros((n, 2))
+    xy[1:, 0] = np.cumsum(du * np.cos(thm))
+    xy[1:, 1] = np.cumsum(du * np.sin(thm))
+    return xy, k
+
+
+def _clothoid_centre(length_m: float, radius_m: float) -> np.ndarray:
+    """Centre of the circle of radius ``radius_m`` a left clothoid (0 to ``1 / radius_m``) joins tangentially."""
+    xy, _ = _clothoid(length_m, 1.0 / radius_m, 0.005)
+    phi = 0.5 * length_m / radius_m
+    return xy[-1] + radius_m * np.array([-math.sin(phi), math.cos(phi)])
+
+
+def _solve_length(radius_m: float, target: float, value: Callable[[np.ndarray], float]) -> float:
+    """Clothoid length whose ``value(centre)`` reaches ``target`` (bisection; it grows with the length)."""
+    lo, hi = 0.0, 4.0 * radius_m
+    if value(_clothoid_centre(hi, radius_m)) < target:
+        return hi
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if value(_clothoid_centre(mid, radius_m)) < target:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _rotate(xy: np.ndarray, ang: float) -> np.ndarray:
+    """Points ``xy`` (N, 2) turned counter-clockwise by ``ang`` [rad] about the origin."""
+    c, s = math.cos(ang), math.sin(ang)
+    return xy @ np.array([[c, s], [-s, c]])
+
+
+def _arc(centre: np.ndarray, radius_m: float, a0: float, a1: float, ds_m: float) -> np.ndarray:
+    """Points of the arc round ``centre`` from angle ``a0`` to ``a1`` (either direction), both ends included."""
+    n = max(2, int(math.ceil(abs(a1 - a0) * radius_m / ds_m)) + 1)
+    a = np.linspace(a0, a1, n)
+    return centre[None, :] + radius_m * np.column_stack([np.cos(a), np.sin(a)])
+
+
+def skidpad_line_radius(mp: MissionParams, vehicle: VehicleParams, inner_radius_m: float | None = None) -> float:
+    """Radius of the driven circles: the inner cone ring plus half the car, the cone and the clearance.
+
+    Args:
+        mp: the layout's dimensions and ``skidpad_inner_clearance_m``; vehicle: the car's width.
+        inner_radius_m: the inner cone ring's radius seen on the cones (None: the rule value).
+
+    Returns:
+        The radius [m], at most the lane centre radius.
+    """
+    inner = mp.skidpad_inner_radius_m if inner_radius_m is None else inner_radius_m
+    r = inner + 0.5 * vehicle.width_m + SMALL_CONE_RADIUS_M + mp.skidpad_inner_clearance_m
+    return min(r, 0.5 * mp.skidpad_center_distance_m)
+
+
 def skidpad_layout_path(
-    mp: MissionParams, entry_m: float, ds_m: float
+    mp: MissionParams, entry_m: float, ds_m: float, line_radius_m: float | None = None
 ) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
     """The FSG skidpad sequence in the layout frame (origin at the crossing of the circles, x forward).
 
-    Entry straight from ``-entry_m``, the right circle (centre (0, -R)) twice clockwise, the left circle
-    (centre (0, R)) twice counter-clockwise, then the exit straight.
+    The circles round the cone centres ``(0, -D)`` (right) and ``(0, D)`` (left), ``D`` half the centre
+    distance, are driven on ``line_radius_m`` (default: the lane centre radius ``D``). A smaller radius is
+    a shorter lap at the same lateral acceleration, but the circles then no longer touch at the crossing;
+    curvature-continuous transitions join them:
+
+    * entry: the straight on the lane axis (``y = 0``), then a clothoid (curvature 0 to ``-1 / r``) onto the
+      right circle;
+    * right to left: an S through the origin whose curvature runs linearly from ``-1 / r`` to ``1 / r``
+      (point-symmetric about the origin; it crosses the timekeeping line slanted);
+    * exit: the entry mirrored through the origin, from the left circle onto the exit straight on the axis.
+
+    The right circle is driven twice clockwise, the left twice counter-clockwise, between the transitions.
+
+    Args:
+        mp: the layout's dimensions and the stop distance; entry_m: the entry straight starts this far before
+            the crossing [m]; ds_m: station spacing [m].
+        line_radius_m: radius of the driven circles [m] (None: the lane centre radius).
 
     Returns:
         ``(xy (M, 2), curvature (M,), marks)``; marks holds the arc lengths of ``origin`` (first pass of the
-        crossing), ``circles_done`` (end of each circle, as "circle1".."circle4"), ``stop`` and ``end``.
+        crossing), the passes that end each circle (``"circle1"`` .. ``"circle4"``), ``stop`` and ``end``.
     """
-    R = mp.skidpad_center_radius_m
+    D = 0.5 * mp.skidpad_center_distance_m
+    r = D if line_radius_m is None else min(float(line_radius_m), D)
     stop_after = float(mp.stop_after_finish_m or 12.0)
-    entry = np.column_stack([np.arange(-entry_m, 0.0, ds_m), np.zeros(len(np.arange(-entry_m, 0.0, ds_m)))])
-    n_c = max(16, int(round(2.0 * math.pi * R / ds_m)))
-    phi = np.arange(2 * n_c) * (2.0 * math.pi / n_c)
-    right = np.column_stack(
-        [R * np.sin(phi), -R + R * np.cos(phi)]
-    )  # clockwise round (0, -R) from the origin
-    left = np.column_stack([R * np.sin(phi), R - R * np.cos(phi)])  # counter-clockwise round (0, R)
-    exit_s = np.arange(0.0, stop_after + 15.0, ds_m)
-    exit_ = np.column_stack([exit_s, np.zeros(len(exit_s))])
-    xy = np.vstack([entry, right, left, exit_])
-    kappa = np.concatenate(
-        [
-            np.zeros(len(entry)),
-            np.full(len(right), -1.0 / R),
-            np.full(len(left), 1.0 / R),
-            np.zeros(len(exit_)),
-        ]
-    )
-    s = arc_length(xy)
-    origin_s = float(s[len(entry)])
-    circ = 2.0 * math.pi * R
-    marks = {"origin": origin_s}
+    fine = min(0.02, ds_m / 10.0)
+    c_r, c_l = np.array([0.0, -D]), np.array([0.0, D])
+    pieces: list[tuple[np.ndarray, np.ndarray]] = []
+    if D - r > 1e-6:
+        # entry: straight on y = 0, clothoid to the right circle (the mirror of a left clothoid)
+        l_e = _solve_length(r, D, lambda c: float(c[1]))
+        ce = _clothoid_centre(l_e, r)
+        cl_xy, cl_k = _clothoid(l_e, 1.0 / r, fine)
+        x_s = -float(ce[0])
+        entry_cl = np.column_stack([cl_xy[:, 0] + x_s, -cl_xy[:, 1]])
+        entry_k = -cl_k
+        # the S: its second half is a left clothoid from the origin, turned so it joins the left circle
+        l_s = _solve_length(r, D, lambda c: float(np.hypot(*c)))
+        cs = _clothoid_centre(l_s, r)
+        theta0 = math.pi / 2 - math.atan2(float(cs[1]), float(cs[0]))
+        half_xy, half_k = _clothoid(l_s, 1.0 / r, fine)
+        half_xy = _rotate(half_xy, theta0)
+        s_xy = np.vstack([-half_xy[::-1], half_xy[1:]])
+        s_k = np.concatenate([-half_k[::-1], half_k[1:]])
+    else:
+        x_s = 0.0
+        entry_cl, entry_k = np.zeros((1, 2)), np.zeros(1)
+        s_xy, s_k = np.zeros((1, 2)), np.full(1, -1.0 / r)
+    # straight entry up to the clothoid
+    n_e = max(2, int(math.ceil((x_s + entry_m) / fine)) + 1)
+    entry = np.column_stack([np.linspace(-entry_m, x_s, n_e), np.zeros(n_e)])
+    pieces.append((entry[:-1], np.zeros(n_e - 1)))
+    pieces.append((entry_cl[:-1], entry_k[:-1]))
+    # right circle clockwise from the entry clothoid's end to the S's start, two laps
+    a_in = math.atan2(float(entry_cl[-1, 1] - c_r[1]), float(entry_cl[-1, 0] - c_r[0]))
+    a_s = math.atan2(float(s_xy[0, 1] - c_r[1]), float(s_xy[0, 0] - c_r[0]))
+    span_r = 2.0 * 2.0 * math.pi - ((a_s - a_in) % (2.0 * math.pi))
+    right = _arc(c_r, r, a_in, a_in - span_r, fine)
+    pieces.append((right[:-1], np.full(len(right) - 1, -1.0 / r)))
+    pieces.append((s_xy[:-1], s_k[:-1]))
+    # left circle counter-clockwise from the S's end to the exit clothoid's start, two laps
+    exit_cl = -entry_cl[::-1]
+    exit_k = -entry_k[::-1]
+    b_s = math.atan2(float(s_xy[-1, 1] - c_l[1]), float(s_xy[-1, 0] - c_l[0]))
+    b_out = math.atan2(float(exit_cl[0, 1] - c_l[1]), float(exit_cl[0, 0] - c_l[0]))
+    span_l = 2.0 * 2.0 * math.pi - ((b_s - b_out) % (2.0 * math.pi))
+    left = _arc(c_l, r, b_s, b_s + span_l, fine)
+    pieces.append((left[:-1], np.full(len(left) - 1, 1.0 / r)))
+    pieces.append((exit_cl[:-1], exit_k[:-1]))
+    x_end = float(exit_cl[-1, 0])
+    exit_len = max(stop_after + 15.0 - x_end, 2.0 * ds_m)
+    n_x = max(2, int(math.ceil(exit_len / fine)) + 1)
+    pieces.append((np.column_stack([np.linspace(x_end, x_end + exit_len, n_x), np.zeros(n_x)]), np.zeros(n_x)))
+    dense = np.vstack([p for p, _ in pieces])
+    dense_k = np.concatenate([k for _, k in pieces])
+    s_d = arc_length(dense)
+    s = np.arange(0.0, float(s_d[-1]) + 1e-9, ds_m)
+    xy = np.column_stack([np.interp(s, s_d, dense[:, 0]), np.interp(s, s_d, dense[:, 1])])
+    kappa = np.interp(s, s_d, dense_k)
+    # the timekeeping line: passes of x = 0 in the driving direction near the axis (the circles' far sides
+    # cross x = 0 backwards)
+    x0, x1 = dense[:-1, 0], dense[1:, 0]
+    hit = np.flatnonzero((x0 < 0.0) & (x1 >= 0.0) & (np.abs(dense[:-1, 1]) < (D - r) + 2.0))
+    f = -x0[hit] / np.maximum(x1[hit] - x0[hit], 1e-12)
+    passes = s_d[hit] + f * (s_d[hit + 1] - s_d[hit])
+    if len(passes) != 5:
+        raise ValueError(f"skidpad line crosses the timekeeping line {len(passes)} times, expected 5")
+    marks = {"origin": float(passes[0])}
     for i in range(4):
-        marks[f"circle{i + 1}"] = origin_s + (i + 1) * circ
+        marks[f"circle{i + 1}"] = float(passes[i + 1])
     marks["stop"] = marks["circle4"] + stop_after
     marks["end"] = float(s[-1])
     return xy, kappa, marks
@@ -638,8 +776,38 @@ def _skidpad_grid(pts: np.ndarray, x: np.ndarray, R: float) -> np.ndarray:
     return np.array([ox[k], oy[k], yy[k], x[3], x[4]])
 
 
+def skidpad_inner_radius(
+    cones_xy: np.ndarray, origin: np.ndarray, yaw: float, mp: MissionParams, window_m: float = 0.6
+) -> float | None:
+    """Radius of the inner cone rings about the fitted circle centres (median of the cones near it).
+
+    Args:
+        cones_xy: (N, 2) cones [m]; origin, yaw: the fitted crossing and axis [m, rad]; mp: the layout's
+            dimensions; window_m: cones this close to the rule inner radius belong to the ring.
+
+    Returns:
+        The radius [m], None with fewer than 6 ring cones.
+    """
+    pts = np.asarray(cones_xy, float).reshape(-1, 2)
+    R = 0.5 * mp.skidpad_center_distance_m
+    n = np.array([-math.sin(yaw), math.cos(yaw)])
+    o = np.asarray(origin, float)
+    d = np.minimum(np.hypot(*(pts - (o - R * n)).T), np.hypot(*(pts - (o + R * n)).T))
+    ring = d[np.abs(d - mp.skidpad_inner_radius_m) < window_m]
+    if len(ring) < 6:
+        return None
+    return float(np.median(ring))
+
+
 class SkidpadMission(MissionLogic):
-    """The figure-8 on the fitted layout: right, right, left, left, exit, stop."""
+    """The figure-8 on the fitted layout: right, right, left, left, exit, stop.
+
+    The circles are driven on :func:`skidpad_line_radius` of the inner cone ring seen on the cones (the rule
+    value until enough ring cones are seen; the layout is rebuilt while the fit still moves), at
+    ``skidpad_grip_scale`` of the friction circle; once past the start the speed profile starts free (the
+    steady circle speed) rather than at the car's speed, so speed lost to the tyres' cornering drag is driven
+    back instead of lowering the target.
+    """
 
     mission = Mission.SKIDPAD
 
@@ -649,10 +817,18 @@ class SkidpadMission(MissionLogic):
         self.yaw = inp.yaw
         self.frozen = False
         self.progress_s: float | None = None
-        entry = float(self.mp.start_line_m or 15.0) + 3.0
-        self.layout_xy, self.layout_k, self.marks = skidpad_layout_path(self.mp, entry, self.pp.speed.ds_m)
-        self.layout_s = arc_length(self.layout_xy)
         self.fit_rms = math.inf
+        self.inner_radius_m: float | None = None
+        self._build_layout()
+
+    def _build_layout(self) -> None:
+        """The layout path on the line radius of the inner ring seen so far (the rule value before)."""
+        entry = float(self.mp.start_line_m or 15.0) + 3.0
+        self.line_radius_m = skidpad_line_radius(self.mp, self.vp, self.inner_radius_m)
+        self.layout_xy, self.layout_k, self.marks = skidpad_layout_path(
+            self.mp, entry, self.pp.speed.ds_m, self.line_radius_m
+        )
+        self.layout_s = arc_length(self.layout_xy)
 
     def _world(self) -> np.ndarray:
         c, s = math.cos(self.yaw), math.sin(self.yaw)
@@ -666,6 +842,12 @@ class SkidpadMission(MissionLogic):
             o, y, rms = fit_skidpad(inp.cones_xy, self.origin, self.yaw, self.mp, coarse=first)
             if math.isfinite(rms) and rms < 0.6 and np.hypot(*(o - self.origin)) < (8.0 if first else 1.0):
                 self.origin, self.yaw, self.fit_rms = o, y, rms
+                inner = skidpad_inner_radius(inp.cones_xy, o, y, self.mp)
+                if inner is not None and (
+                    self.inner_radius_m is None or abs(inner - self.inner_radius_m) > 0.02
+                ):
+                    self.inner_radius_m = inner
+                    self._build_layout()
         world = self._world()
         s_all = self.layout_s
         p = np.array([inp.x, inp.y])
@@ -690,6 +872,9 @@ class SkidpadMission(MissionLogic):
             v_cap=float(self.mp.max_speed_mps or 12.0),
             v_end=None if b < len(world) else 0.0,
             stop_s=stop_s if stop_s < float(s_all[b - 1] - s_all[a]) else None,
+            budgets=False,
+            grip_scale=self.mp.skidpad_grip_scale,
+            v_start_free=self.progress_s is not None and self.progress_s > self.marks["origin"],
         )
 
     def _advance(self, inp: MissionInput, plan: _Plan | None) -> None:
@@ -835,6 +1020,7 @@ class TrackdriveMission(AutocrossMission):
         limits = SpeedLimits.from_vehicle(
             self.vp,
             axle_limits=True,
+            split=self.mp.torque_split or "fixed",
             grip_scale=self.pp.raceline.grip_scale,
             v_max_mps=float(self.mp.max_speed_mps or 20.0),
             a_brake_max_mps2=self.pp.decel_mps2 * 1.5,
@@ -1034,5 +1220,7 @@ __all__ = [
     "fit_skidpad",
     "make_mission",
     "ordered_boundaries",
+    "skidpad_inner_radius",
     "skidpad_layout_path",
+    "skidpad_line_radius",
 ]

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import Field
+
 from autonomy.config import Params, param
 from autonomy.msgs import Mission
 
@@ -143,17 +145,24 @@ class PlanningParams(Params):
 
 
 # Rule values (FS Rules 2025 D4-D8, see shared/RULES.md) that a mission uses when its settings leave them unset.
-_RULE_DEFAULTS: dict[Mission, dict[str, float | int]] = {
+_RULE_DEFAULTS: dict[Mission, dict[str, float | int | str]] = {
     Mission.ACCELERATION: {
         "laps": 0,
         "start_line_m": 0.3,
-        "stop_after_finish_m": 45.0,
+        "stop_after_finish_m": 60.0,
         "max_speed_mps": 30.0,
+        "torque_split": "load",
     },
     Mission.SKIDPAD: {"laps": 4, "start_line_m": 15.0, "stop_after_finish_m": 12.0, "max_speed_mps": 12.0},
     Mission.AUTOCROSS: {"laps": 1, "start_line_m": 6.0, "stop_after_finish_m": 12.0, "max_speed_mps": 12.0},
     Mission.TRACKDRIVE: {"laps": 10, "start_line_m": 6.0, "stop_after_finish_m": 12.0, "max_speed_mps": 20.0},
-    Mission.EBS_TEST: {"laps": 0, "start_line_m": 0.0, "stop_after_finish_m": 10.0, "max_speed_mps": 13.0},
+    Mission.EBS_TEST: {
+        "laps": 0,
+        "start_line_m": 0.0,
+        "stop_after_finish_m": 10.0,
+        "max_speed_mps": 13.0,
+        "torque_split": "load",
+    },
     Mission.INSPECTION: {"laps": 0, "start_line_m": 0.0, "stop_after_finish_m": 0.0, "max_speed_mps": 1.0},
     Mission.MANUAL: {"laps": 0, "start_line_m": 0.0, "stop_after_finish_m": 0.0, "max_speed_mps": 30.0},
 }
@@ -165,6 +174,15 @@ class MissionParams(Params):
     laps: int | None = param(None, 0, 100, "", "laps to drive (0: no laps; None: trackdrive 10, autocross 1)")
     max_speed_mps: float | None = param(None, 0.5, 30.0, "m/s", "speed cap of the mission", tunable=True)
     controller: Literal["pure_pursuit", "mpc"] = "pure_pursuit"
+    torque_split: Literal["fixed", "load"] | None = Field(
+        None,
+        description=(
+            "axle split of drive torque and brake force: 'load' by the axles' estimated grip (both at the same "
+            "utilisation, separate ADS-DV axle requests), 'fixed' the car's rear_drive_fraction and "
+            "brake_front_fraction. None: the mission's default (load on the straight-line acceleration and "
+            "EBS test, fixed where the car turns: see _RULE_DEFAULTS)"
+        ),
+    )
     time_limit_s: float = param(600.0, 1.0, 7200.0, "s", "the event's DNF limit")
     start_line_m: float | None = param(None, 0.0, 50.0, "m", "start line ahead of the staging position")
     stop_after_finish_m: float | None = param(None, 0.0, 100.0, "m", "stop point beyond the finish line")
@@ -177,6 +195,22 @@ class MissionParams(Params):
     skidpad_center_distance_m: float = param(18.25, 5.0, 60.0, "m", "distance of the two circle centres (D4)")
     skidpad_inner_radius_m: float = param(7.625, 2.0, 30.0, "m", "inner cone circle radius (D4)")
     skidpad_outer_radius_m: float = param(10.625, 3.0, 30.0, "m", "outer cone circle radius (D4)")
+    skidpad_inner_clearance_m: float = param(
+        0.15,
+        0.0,
+        3.0,
+        "m",
+        "skidpad line radius: inner cone ring + half the car width + cone base radius + this",
+        tunable=True,
+    )
+    skidpad_grip_scale: float = param(
+        0.82,
+        0.3,
+        0.95,
+        "",
+        "skidpad: share of the friction circle (with downforce) the speed uses (a known steady circle)",
+        tunable=True,
+    )
     ebs_target_speed_mps: float = param(12.5, 1.0, 30.0, "m/s", "EBS test speed (>= 11.1 m/s = 40 km/h)")
     ebs_accel_mps2: float = param(
         10.0, 0.5, 20.0, "m/s^2", "EBS test: acceleration budget to the test speed", tunable=True

@@ -1,8 +1,10 @@
 """Speed profiles under the friction circle, and the quasi-steady-state (QSS) limit lap time.
 
 The tyres' combined force is bounded by a friction circle whose radius grows with downforce:
-``F_max(v) = mu * (m g + 0.5 rho ClA v^2)``; longitudinally the axles' split (drive share, brake balance) and
-the load transfer bound it further (:func:`traction_limits`). Along a path with curvature ``kappa`` the lateral force is
+``F_max(v) = mu * (m g + 0.5 rho ClA v^2)``; longitudinally the axles' split and the load transfer bound it
+further (:func:`traction_limits`): with the controller's split by grip (``split="load"``, the default) only the
+per-axle motor torque cap is left of it, with the car's fixed drive split and brake balance
+(``split="fixed"``) the weaker axle's friction. Along a path with curvature ``kappa`` the lateral force is
 ``m v^2 kappa``; what remains of the circle is available longitudinally. Driving force is further limited by
 the motor torque and the power (``F v <= P``), and aerodynamic drag plus rolling resistance act against the
 motion. The profile is the pointwise minimum of
@@ -28,20 +30,26 @@ from typing import Any
 import numpy as np
 
 from autonomy.planning.geometry import arc_length, discrete_curvature
-from autonomy.vehicle.params import VehicleParams
+from autonomy.vehicle.params import VehicleParams, split_force_limit
 
 G = 9.81  # [m/s^2]
 
 
-def traction_limits(vehicle: VehicleParams, v_mps: float, share: float = 1.0) -> tuple[float, float]:
+def traction_limits(
+    vehicle: VehicleParams, v_mps: float, share: float = 1.0, split: str = "load"
+) -> tuple[float, float]:
     """Largest total drive and brake force the axles transmit [N], with longitudinal load transfer.
 
-    Each axle takes its share of the force (``rear_drive_fraction`` driving, ``brake_front_fraction``
-    braking) and transmits at most ``share * mu`` times its load; the load moves by ``F h / L`` towards the rear
-    when driving and towards the front when braking. Downforce is split like the static weight.
+    Each axle transmits at most ``share * mu`` times its load; the load moves by ``F h / L`` towards the rear
+    when driving and towards the front when braking. Downforce is split like the static weight. With
+    ``split="load"`` the force is split between the axles by their load (the controller's
+    ``MissionParams.torque_split``), each drive axle capped at its motor (``axle_drive_torque_max_nm``) and each
+    brake axle at full pressure: the whole car's friction where the caps allow. With ``split="fixed"`` each
+    axle takes the car's share (``rear_drive_fraction`` driving, ``brake_front_fraction`` braking).
 
     Args:
         vehicle: the car; v_mps: speed (for the downforce); share: the share of the friction to use.
+        split: ``"load"`` or ``"fixed"``.
 
     Returns:
         ``(drive_n, brake_n)``.
@@ -49,7 +57,17 @@ def traction_limits(vehicle: VehicleParams, v_mps: float, share: float = 1.0) ->
     mu = share * vehicle.tyre.mu
     w = vehicle.mass_kg * G + vehicle.downforce_n(v_mps)
     wf, wr = w * vehicle.front_mass_fraction, w * (1.0 - vehicle.front_mass_fraction)
-    k = mu * vehicle.cog_height_m / vehicle.wheelbase_m
+    h_l = vehicle.cog_height_m / vehicle.wheelbase_m
+    if split == "load":
+        cap = vehicle.axle_drive_torque_max_nm / vehicle.tyre.radius_m
+        bal = vehicle.brake_front_fraction
+        fb = vehicle.max_brake_force_n
+        drive = split_force_limit(wf, wr, h_l, 0.0, 0.0, mu, cap, cap)
+        brake = split_force_limit(wf, wr, -h_l, 0.0, 0.0, mu, bal * fb, (1.0 - bal) * fb)
+        return drive, brake
+    if split != "fixed":
+        raise ValueError(f"split must be 'fixed' or 'load', got {split!r}")
+    k = mu * h_l
 
     def limit(share_f: float, w_f: float, w_r: float, to_rear: bool) -> float:
         # F share_f <= mu (w_f -/+ F h/L) and F share_r <= mu (w_r +/- F h/L)
@@ -106,14 +124,18 @@ class SpeedLimits:
         a_brake_max_mps2: float = math.inf,
         a_accel_max_mps2: float = math.inf,
         axle_limits: bool = False,
+        split: str = "load",
     ) -> SpeedLimits:
         """Limits of ``vehicle`` at ``grip_scale`` times its tyre friction, with optional budgets.
 
-        ``axle_limits`` adds the axles' longitudinal limits (drive split, brake balance, load transfer) to the
-        friction circle: what the car can follow; without, the classic QSS limit.
+        ``axle_limits`` adds the axles' longitudinal limits (``split``: the controller's axle split, see
+        :func:`traction_limits`; load transfer) to the friction circle: what the car can follow; without, the
+        classic QSS limit.
         """
         w0 = vehicle.mass_kg * G
-        drive_n, brake_n = traction_limits(vehicle, 0.0, grip_scale) if axle_limits else (math.inf, math.inf)
+        drive_n, brake_n = (
+            traction_limits(vehicle, 0.0, grip_scale, split) if axle_limits else (math.inf, math.inf)
+        )
         return SpeedLimits(
             mu=vehicle.tyre.mu * grip_scale,
             mass_kg=vehicle.mass_kg,
@@ -337,13 +359,35 @@ def lap_time_s(s: np.ndarray, v: np.ndarray) -> float:
     return float(np.sum(ds / vm))
 
 
+def _acceleration_run(track: Any, vehicle: VehicleParams) -> tuple[float, float]:
+    """(run-up [m] of the car's front from staging to the start line, start to finish line [m]) of an
+    acceleration layout; (0, 75) without the staging pose and lines."""
+    try:
+        x, y = (float(c) for c in track.start_xy)
+        yaw = float(track.start_yaw)
+        start = np.asarray(track.start_line, float).mean(axis=0)
+        finish = np.asarray(track.finish_line, float).mean(axis=0)
+    except (AttributeError, TypeError, ValueError):
+        return 0.0, 75.0
+    ux, uy = math.cos(yaw), math.sin(yaw)
+    front_m = float(vehicle.footprint_offset_m) + 0.5 * float(vehicle.length_m)
+    s_start = (start[0] - x) * ux + (start[1] - y) * uy
+    s_finish = (finish[0] - x) * ux + (finish[1] - y) * uy
+    if not (math.isfinite(s_start) and math.isfinite(s_finish)) or s_finish <= s_start:
+        return 0.0, 75.0
+    return max(0.0, s_start - front_m), s_finish - s_start
+
+
 def qss_lap_time(track_or_boundaries: Any, vehicle: VehicleParams, ds_m: float = 1.0) -> float:
     """Quasi-steady-state limit lap time of ``vehicle`` on a layout [s], at the tyres' full grip.
 
     * closed layouts: the minimum-curvature raceline (within the track less half the car's width and the
       raceline margin) driven with the speed profile (friction circle with downforce, power, drag, top speed);
     * a skidpad (``kind == "skidpad"``): one timed circle on the lane centre radius, ``2 pi R / v_max(R)``;
-    * an acceleration lane (``kind == "acceleration"``): 75 m from standstill.
+    * an acceleration lane (``kind == "acceleration"``): from the car's front crossing the start line to it
+      crossing the finish line, starting at rest from the layout's staging pose (``start_xy``, ``start_yaw``,
+      ``start_line``, ``finish_line`` when given: the run-up the judge's timing sees too; else 75 m from
+      standstill).
 
     Args:
         track_or_boundaries: an object with ordered closed ``left`` and ``right`` (K, 2) boundaries and
@@ -365,9 +409,12 @@ def qss_lap_time(track_or_boundaries: Any, vehicle: VehicleParams, ds_m: float =
         v_circle = float(limits.lateral_limit(np.array([1.0 / r]))[0])
         return 2.0 * math.pi * r / v_circle
     if kind == "acceleration":
-        s = np.arange(0.0, 75.0 + 1e-9, min(ds_m, 0.25))
+        run_up, length = _acceleration_run(track_or_boundaries, vehicle)
+        s = np.arange(0.0, run_up + length + 1e-9, min(ds_m, 0.05))
         v = speed_profile(s, np.zeros(len(s)), limits, v_start=0.0)
-        return lap_time_s(s, v)
+        dt = 2.0 * np.diff(s) / np.maximum(v[:-1] + v[1:], 1e-9)
+        t = np.concatenate([[0.0], np.cumsum(dt)])
+        return float(np.interp(run_up + length, s, t) - np.interp(run_up, s, t))
     if isinstance(track_or_boundaries, tuple | list):
         left, right = track_or_boundaries
     else:

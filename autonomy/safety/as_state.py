@@ -449,6 +449,11 @@ def command_valid(cmd: ControlCommand | None) -> bool:
     return cmd is not None and _finite(cmd.steer_rad) and _finite(cmd.torque_nm) and _finite(cmd.brake)
 
 
+def _share(x: float | None) -> float | None:
+    """An axle share that may pass the gate: a number in [0, 1], else None (the car's own split)."""
+    return x if x is not None and math.isfinite(x) and 0.0 <= x <= 1.0 else None
+
+
 def gate_command(
     state: ASState,
     cmd: ControlCommand | None,
@@ -469,8 +474,9 @@ def gate_command(
         last_steer_rad: steering to hold when the command cannot be used [rad].
 
     Returns:
-        The command for the actuators: in AS Driving ``cmd`` with torque >= 0 and brake in [0, 1]; in every
-        other state zero torque and full brake (steering 0 outside AS Driving and AS Emergency).
+        The command for the actuators: in AS Driving ``cmd`` with torque >= 0 and brake in [0, 1] (its axle
+        shares pass when they are in [0, 1]); in every other state zero torque and full brake at the car's
+        own brake balance (steering 0 outside AS Driving and AS Emergency).
     """
     valid = command_valid(cmd)
     if state is ASState.DRIVING and valid:
@@ -478,7 +484,13 @@ def gate_command(
         if hold:
             return ControlCommand(t, cmd.steer_rad, 0.0, 1.0, 0.0)
         return ControlCommand(
-            t, cmd.steer_rad, max(0.0, cmd.torque_nm), min(1.0, max(0.0, cmd.brake)), cmd.target_speed_mps
+            t,
+            cmd.steer_rad,
+            max(0.0, cmd.torque_nm),
+            min(1.0, max(0.0, cmd.brake)),
+            cmd.target_speed_mps,
+            _share(cmd.rear_torque_share),
+            _share(cmd.brake_front_share),
         )
     if state is ASState.DRIVING:
         return ControlCommand(t, last_steer_rad, 0.0, 1.0, 0.0)

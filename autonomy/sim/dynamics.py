@@ -12,8 +12,10 @@ Physics
   longitudinal acceleration (state ``AX_LT``, time constant ``load_transfer_time_constant_s``); the lag
   removes the algebraic loop between acceleration and load.
 * Longitudinal force per axle: drive (total wheel force limited by ``P / v`` and tapered to zero at the top
-  speed, split by ``rear_drive_fraction``) minus brake (split by ``brake_front_fraction``), clipped to the
-  axle's friction ``mu * Fz`` (traction and brake limit).
+  speed, split by the input's rear drive share) minus brake (split by the input's front brake share), clipped
+  to the axle's friction ``mu * Fz`` (traction and brake limit). The shares are inputs, as on the ADS-DV
+  (separate front and rear torque requests and hydraulic pressures); :class:`VehicleSim` defaults them to
+  ``rear_drive_fraction`` and ``brake_front_fraction`` and applies the per-axle torque and pressure limits.
 * Lateral force per axle: Pacejka magic formula ``D sin(C atan(B a - E (B a - atan(B a))))`` on the axle slip
   angle, with ``D = sqrt((mu Fz)^2 - Fx^2)`` (friction circle: longitudinal force takes lateral capacity);
   the rear axle's ``B`` is ``B * rear_B_factor``. With one tyre for both axles and downforce split like the
@@ -50,7 +52,11 @@ index  name            unit  meaning
 0      ``U_STEER``     rad   actual road-wheel steering angle (+ left), after the actuator
 1      ``U_DRIVE``     N     drive force at the wheels requested, all wheels together, >= 0
 2      ``U_BRAKE``     N     hydraulic brake force, all wheels together, >= 0
+3      ``U_REAR``      1     share of the drive force on the rear axle, 0..1 (optional)
+4      ``U_BFRONT``    1     share of the brake force on the front axle, 0..1 (optional)
 =====  ==============  ====  ====================================================================
+
+A 3-entry ``u`` takes the shares from the constants (``rear_drive``, ``brake_front``).
 """
 
 from __future__ import annotations
@@ -63,7 +69,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from autonomy.msgs import VehicleState
-from autonomy.vehicle.params import VehicleParams
+from autonomy.vehicle.params import VehicleParams, brake_pressures, share_or
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +77,7 @@ G_MPS2 = 9.81
 
 X, Y, YAW, VX, VY, R, S, AX_LT = range(8)
 N_STATES = 8
-U_STEER, U_DRIVE, U_BRAKE = range(3)
+U_STEER, U_DRIVE, U_BRAKE, U_REAR, U_BFRONT = range(5)
 
 STATE_NAMES = ("x_m", "y_m", "yaw_rad", "vx_mps", "vy_mps", "yaw_rate_radps", "distance_m", "ax_lt_mps2")
 
@@ -114,8 +120,8 @@ class DynamicsConstants(NamedTuple):
     crr: float  # rolling resistance coefficient
     power_w: float  # [W] drive power limit
     vmax: float  # [m/s] top speed
-    rear_drive: float  # share of drive force on the rear axle
-    brake_front: float  # share of brake force on the front axle
+    rear_drive: float  # default share of drive force on the rear axle (a 3-entry input)
+    brake_front: float  # default share of brake force on the front axle (a 3-entry input)
     v_lo: float  # [m/s] kinematic below
     v_hi: float  # [m/s] dynamic above
     k_lt: float  # [kg] m h / L: load moved to the rear per m/s^2 of acceleration
@@ -165,7 +171,13 @@ def dynamics_constants(vp: VehicleParams) -> DynamicsConstants:
 
 
 def axle_longitudinal(
-    vx: float, ax_lt: float, f_drive: float, f_brake: float, p: DynamicsConstants
+    vx: float,
+    ax_lt: float,
+    f_drive: float,
+    f_brake: float,
+    p: DynamicsConstants,
+    rear_drive: float | None = None,
+    brake_front: float | None = None,
 ) -> tuple[float, float, float, float, float]:
     """Normal loads and longitudinal force requests of the two axles (before the friction limit).
 
@@ -177,6 +189,8 @@ def axle_longitudinal(
         f_drive: requested drive force at the wheels, all together [N].
         f_brake: brake force, all wheels together [N].
         p: constants from :func:`dynamics_constants`.
+        rear_drive: share of the drive force on the rear axle (None: ``p.rear_drive``).
+        brake_front: share of the brake force on the front axle (None: ``p.brake_front``).
 
     Returns:
         ``(fz_front, fz_rear, fx_front, fx_rear, resist)`` [N]: axle loads, longitudinal force requests
@@ -199,8 +213,10 @@ def axle_longitudinal(
     resist = p.crr * (fzf + fzr) + p.kdrag * v2
     if vx <= MOVING_MPS and f_drive <= f_brake + resist:
         return fzf, fzr, 0.0, 0.0, 0.0
-    fxf = f_drive * (1.0 - p.rear_drive) - f_brake * p.brake_front
-    fxr = f_drive * p.rear_drive - f_brake * (1.0 - p.brake_front)
+    rd = p.rear_drive if rear_drive is None else rear_drive
+    bf = p.brake_front if brake_front is None else brake_front
+    fxf = f_drive * (1.0 - rd) - f_brake * bf
+    fxr = f_drive * rd - f_brake * (1.0 - bf)
     return fzf, fzr, fxf, fxr, resist
 
 
@@ -215,9 +231,12 @@ def _rates(
     sd: float,
     f_drive: float,
     f_brake: float,
+    rear_drive: float,
+    brake_front: float,
     p: DynamicsConstants,
 ) -> tuple[float, float, float, float, float, float, float, float]:
-    """The derivative on unpacked floats (``cd``, ``sd``: cosine and sine of ``steer``), the hot path."""
+    """The derivative on unpacked floats (``cd``, ``sd``: cosine and sine of ``steer``; ``rear_drive``,
+    ``brake_front``: the axle shares of drive and brake force), the hot path."""
     (
         inv_m,
         inv_iz,
@@ -237,8 +256,8 @@ def _rates(
         crr,
         power_w,
         vmax,
-        rear_drive,
-        brake_front,
+        _rear_drive,
+        _brake_front,
         v_lo,
         v_hi,
         k_lt,
@@ -345,15 +364,19 @@ def vehicle_dynamics(x: Sequence[float], u: Sequence[float], p: DynamicsConstant
 
     Args:
         x: state, 8 floats.
-        u: input ``(steer_rad, drive_force_n, brake_force_n)``: actual road-wheel angle, requested drive force
-            at the wheels (>= 0), brake force (>= 0).
+        u: input ``(steer_rad, drive_force_n, brake_force_n[, rear_drive_share, brake_front_share])``: actual
+            road-wheel angle, requested drive force at the wheels (>= 0), brake force (>= 0), and optionally the
+            rear axle's share of the drive force and the front axle's share of the brake force (0..1).
         p: constants from :func:`dynamics_constants`.
 
     Returns:
         ``dx/dt``, 8 floats, in the units of the state per second.
     """
     steer = u[0]
-    return list(_rates(x[2], x[3], x[4], x[5], x[7], steer, math.cos(steer), math.sin(steer), u[1], u[2], p))
+    rd, bf = (u[3], u[4]) if len(u) > 4 else (p.rear_drive, p.brake_front)
+    return list(
+        _rates(x[2], x[3], x[4], x[5], x[7], steer, math.cos(steer), math.sin(steer), u[1], u[2], rd, bf, p)
+    )
 
 
 def euler_step(x: Sequence[float], u: Sequence[float], p: DynamicsConstants, h: float) -> list[float]:
@@ -369,8 +392,12 @@ def euler_step(x: Sequence[float], u: Sequence[float], p: DynamicsConstants, h: 
         The state after ``h``.
     """
     px, py, yaw, vx, vy, r, s, al = x
-    steer, fd, fb = u
-    k = _rates(yaw, vx, vy, r, al, steer, math.cos(steer), math.sin(steer), fd, fb, p)
+    if len(u) > 4:
+        steer, fd, fb, rd, bf = u
+    else:
+        steer, fd, fb = u
+        rd, bf = p.rear_drive, p.brake_front
+    k = _rates(yaw, vx, vy, r, al, steer, math.cos(steer), math.sin(steer), fd, fb, rd, bf, p)
     return [
         px + h * k[0],
         py + h * k[1],
@@ -396,19 +423,23 @@ def rk4_step(x: Sequence[float], u: Sequence[float], p: DynamicsConstants, h: fl
         The state after ``h``.
     """
     px, py, yaw, vx, vy, r, s, al = x
-    steer, fd, fb = u
+    if len(u) > 4:
+        steer, fd, fb, rd, bf = u
+    else:
+        steer, fd, fb = u
+        rd, bf = p.rear_drive, p.brake_front
     cd = math.cos(steer)
     sd = math.sin(steer)
     hh = 0.5 * h
-    a0, a1, a2, a3, a4, a5, a6, a7 = _rates(yaw, vx, vy, r, al, steer, cd, sd, fd, fb, p)
+    a0, a1, a2, a3, a4, a5, a6, a7 = _rates(yaw, vx, vy, r, al, steer, cd, sd, fd, fb, rd, bf, p)
     b0, b1, b2, b3, b4, b5, b6, b7 = _rates(
-        yaw + hh * a2, vx + hh * a3, vy + hh * a4, r + hh * a5, al + hh * a7, steer, cd, sd, fd, fb, p
+        yaw + hh * a2, vx + hh * a3, vy + hh * a4, r + hh * a5, al + hh * a7, steer, cd, sd, fd, fb, rd, bf, p
     )
     c0, c1, c2, c3, c4, c5, c6, c7 = _rates(
-        yaw + hh * b2, vx + hh * b3, vy + hh * b4, r + hh * b5, al + hh * b7, steer, cd, sd, fd, fb, p
+        yaw + hh * b2, vx + hh * b3, vy + hh * b4, r + hh * b5, al + hh * b7, steer, cd, sd, fd, fb, rd, bf, p
     )
     d0, d1, d2, d3, d4, d5, d6, d7 = _rates(
-        yaw + h * c2, vx + h * c3, vy + h * c4, r + h * c5, al + h * c7, steer, cd, sd, fd, fb, p
+        yaw + h * c2, vx + h * c3, vy + h * c4, r + h * c5, al + h * c7, steer, cd, sd, fd, fb, rd, bf, p
     )
     h6 = h / 6.0
     return [
@@ -434,7 +465,7 @@ def integrate(
 
     Args:
         x: state.
-        u: input ``(steer_rad, drive_force_n, brake_force_n)``.
+        u: input ``(steer_rad, drive_force_n, brake_force_n[, rear_drive_share, brake_front_share])``.
         p: constants from :func:`dynamics_constants`.
         dt: time to advance [s], > 0.
         integrator: ``"rk4"`` or ``"euler"``.
@@ -577,7 +608,10 @@ class VehicleSim:
 
     Commands may arrive at any time and in any range: steering is clamped to ``+-max_steer_rad``, torque to
     ``[0, max_drive_torque_nm]``, brake to ``[0, 1]``; a non-finite steering or brake command keeps the last
-    valid one, a non-finite torque command counts as zero. ``params`` is read once, here: edits take effect
+    valid one, a non-finite torque command counts as zero. The axle shares (rear share of the torque, front
+    share of the brake force) are clamped to ``[0, 1]``, a missing or non-finite one is the car's own split;
+    each axle's torque is then capped at ``axle_drive_torque_max_nm`` (one motor per axle) and each axle's
+    pressure at full (:func:`~autonomy.vehicle.params.brake_pressures`), so a share never adds force. ``params`` is read once, here: edits take effect
     in a new instance.
 
     Args:
@@ -609,6 +643,9 @@ class VehicleSim:
         self._inv_cx = 1.0 / tyre.Cx
         self._inv_bx = 1.0 / tyre.Bx
         self._max_torque = params.max_drive_torque_nm
+        self._axle_torque = params.axle_drive_torque_max_nm
+        self._rear_default = params.rear_drive_fraction
+        self._balance = params.brake_front_fraction
         self._max_brake_n = params.max_brake_force_n
         self._ebs_force_n = params.mass_kg * params.ebs_decel_mps2
         self._max_steer = params.max_steer_rad
@@ -644,7 +681,7 @@ class VehicleSim:
         self._brake = 0.0
         self._brake_cmd = 0.0
         self._ebs_since: float | None = None
-        self._u = (0.0, 0.0, 0.0)
+        self._u = (0.0, 0.0, 0.0, self._rear_default, self._balance)
         self._ax = 0.0
         self._ay = 0.0
         self._wheel_cache: tuple[float, float, float, float] | None = (0.0, 0.0, 0.0, 0.0)
@@ -665,7 +702,14 @@ class VehicleSim:
         self._x[YAW] = math.remainder(float(yaw), math.tau)
 
     def step(
-        self, dt: float, steer_cmd_rad: float, torque_cmd_nm: float, brake_cmd: float, ebs_active: bool
+        self,
+        dt: float,
+        steer_cmd_rad: float,
+        torque_cmd_nm: float,
+        brake_cmd: float,
+        ebs_active: bool,
+        rear_torque_share: float | None = None,
+        brake_front_share: float | None = None,
     ) -> None:
         """Advance the car by ``dt`` under the given requests.
 
@@ -677,7 +721,9 @@ class VehicleSim:
             brake_cmd: service brake request, fraction 0..1 of full hydraulic pressure.
             ebs_active: the emergency brake is triggered: drive torque is cut at once, after
                 ``ebs_reaction_s`` the brakes decelerate the car at ``ebs_decel_mps2`` (as far as the tyres
-                allow) to standstill and hold it.
+                allow) to standstill and hold it (at the car's hydraulic balance).
+            rear_torque_share: share of the torque on the rear axle, 0..1 (None: ``rear_drive_fraction``).
+            brake_front_share: share of the brake force on the front axle, 0..1 (None: ``brake_front_fraction``).
 
         Raises:
             ValueError: ``dt`` is not a positive finite number.
@@ -705,18 +751,38 @@ class VehicleSim:
         if dt != self._lag_dt:
             self._set_lags(dt)
         self._brake += (brake - self._brake) * self._a_brake
-        f_brake = self._brake * self._max_brake_n
+        balance = self._balance
+        front = balance if brake_front_share is None else share_or(brake_front_share, balance)
+        if front == balance:
+            f_brake = self._brake * self._max_brake_n
+        else:
+            pf, pr = brake_pressures(self._brake, front, balance)
+            ff = pf * balance
+            fb = ff + pr * (1.0 - balance)
+            f_brake = fb * self._max_brake_n
+            front = ff / fb if fb > 0.0 else balance
         if ebs_active:
             if self._ebs_since is None:
                 self._ebs_since = t
             self._torque_nm = 0.0
             if t - self._ebs_since >= self._ebs_reaction - 1e-9 and f_brake < self._ebs_force_n:
                 f_brake = self._ebs_force_n
+                front = balance
         else:
             self._ebs_since = None
             self._torque_nm += (torque - self._torque_nm) * self._a_torque
-        f_drive = self._torque_nm * self._inv_radius
-        u = (self._steer, f_drive, f_brake)
+        rear = self._rear_default if rear_torque_share is None else share_or(rear_torque_share, self._rear_default)
+        tq = self._torque_nm
+        tr = tq * rear
+        tf = tq - tr
+        cap = self._axle_torque
+        if tr > cap or tf > cap:
+            tr = cap if tr > cap else tr
+            tf = cap if tf > cap else tf
+            tq = tr + tf
+            rear = tr / tq if tq > 0.0 else rear
+        f_drive = tq * self._inv_radius
+        u = (self._steer, f_drive, f_brake, rear, front)
         # ---- integrate (one step when dt and the speed are inside the precomputed stable range)
         x0 = self._x
         p = self._p
@@ -826,6 +892,17 @@ class VehicleSim:
         return self._torque_nm
 
     @property
+    def axle_torques_nm(self) -> tuple[float, float]:
+        """Drive torque applied in the last step at the front and rear wheels [N m] (after the axle caps)."""
+        tq = self._u[U_DRIVE] / self._inv_radius
+        return tq * (1.0 - self._u[U_REAR]), tq * self._u[U_REAR]
+
+    @property
+    def brake_front_share(self) -> float:
+        """Front axle's share of the brake force applied in the last step."""
+        return self._u[U_BFRONT]
+
+    @property
     def brake_force_n(self) -> float:
         """Hydraulic brake force applied in the last step, all wheels together [N] (EBS included)."""
         return self._u[U_BRAKE]
@@ -846,9 +923,9 @@ class VehicleSim:
     def _wheel_rpm(self) -> tuple[float, float, float, float]:
         x = self._x
         vx, vy, r = x[VX], x[VY], x[R]
-        steer, f_drive, f_brake = self._u
+        steer, f_drive, f_brake, rear, front = self._u
         p = self._p
-        fzf, fzr, fxf, fxr, _ = axle_longitudinal(vx, x[AX_LT], f_drive, f_brake, p)
+        fzf, fzr, fxf, fxr, _ = axle_longitudinal(vx, x[AX_LT], f_drive, f_brake, p, rear, front)
         inv_cx, inv_bx, peak = self._inv_cx, self._inv_bx, self._slip_peak
         sf = _slip_ratio(fxf / (p.mu * fzf), inv_cx, inv_bx, peak) if fxf != 0.0 else 0.0
         sr = _slip_ratio(fxr / (p.mu * fzr), inv_cx, inv_bx, peak) if fxr != 0.0 else 0.0

@@ -262,8 +262,10 @@ class SimWorld(Node):
         brake = r.brake if r is not None else 1.0
         if self._stuck_steer is not None:
             steer_cmd = self._stuck_steer
+        rear = r.rear_torque_share if r is not None else None
+        front = r.brake_front_share if r is not None else None
         if dt > 0:
-            self.car.step(dt, steer_cmd, torque, brake, self._ebs)
+            self.car.step(dt, steer_cmd, torque, brake, self._ebs, rear, front)
             if self.mission is Mission.INSPECTION:
                 # jacked up, wheels off the ground: the drivetrain turns, the car does not move
                 self.car.set_pose(*self._start_pose)

@@ -19,7 +19,10 @@ The pure mapping functions turn the stack's messages into signal values and back
 Conventions: axle torque in the frames is taken at the motor shaft, so the wheel torque of an axle is
 ``axle request x gear_ratio`` (two axles of 195 N m at ratio 3.5 give VehicleParams.max_drive_torque_nm =
 1365 N m); motor speed limits are ``axle rpm x gear_ratio``; the torque request is zero whenever a brake
-pressure is requested.
+pressure is requested. The command's axle shares set the two torque requests (``rear_torque_share``, capped
+at 195 N m per axle with the excess moved to the other axle) and the two hydraulic pressures
+(``brake_front_share`` through :func:`~autonomy.vehicle.params.brake_pressures`: equal pressures give the
+car's balance ``brake_front_fraction``); without shares the car's fixed split and equal pressures.
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ from autonomy.msgs import (
     VehicleState,
     WheelSpeeds,
 )
-from autonomy.vehicle.params import VehicleParams
+from autonomy.vehicle.params import VehicleParams, brake_from_pressures, brake_pressures, share_or
 
 log = logging.getLogger(__name__)
 
@@ -332,20 +335,30 @@ def ai2vcu_values(
         status: the AS status (None before the safety node published: treated as AS Off).
         mission: the mission layer's status (laps, finished).
         handshake: the VCU's latest HANDSHAKE bit, echoed.
-        vehicle: gear ratio, torque split and top speed.
+        vehicle: gear ratio, default torque split, brake balance and top speed.
         speed_mps: the car's speed [m/s]; cones_actual / cones_all: cones seen now / in the map.
 
     Returns:
         {message name: {signal: value}}.
     """
     state = status.state if status is not None else ASState.OFF
-    brake_pct = min(100.0, max(0.0, _finite(cmd.brake, 1.0) * 100.0))
-    brake_pct = round(brake_pct * 2.0) / 2.0  # 0.5 % steps
+    brake = min(1.0, max(0.0, _finite(cmd.brake, 1.0)))
+    balance = vehicle.brake_front_fraction
+    pf, pr = brake_pressures(brake, share_or(cmd.brake_front_share, balance), balance)
+    f_pct = round(pf * 200.0) / 2.0  # 0.5 % steps
+    r_pct = round(pr * 200.0) / 2.0
+    if brake > 0.0 and f_pct == 0.0 and r_pct == 0.0:
+        f_pct = r_pct = 0.5  # a brake request below one step still releases the drive
     torque = max(0.0, _finite(cmd.torque_nm))
-    if brake_pct > 0.0 or state is not ASState.DRIVING:
+    if f_pct > 0.0 or r_pct > 0.0 or state is not ASState.DRIVING:
         torque = 0.0
-    rear = torque * vehicle.rear_drive_fraction
+    rear = torque * share_or(cmd.rear_torque_share, vehicle.rear_drive_fraction)
     front = torque - rear
+    cap = MAX_AXLE_TORQUE_NM * vehicle.gear_ratio
+    if rear > cap:
+        front, rear = min(front + rear - cap, cap), cap
+    elif front > cap:
+        front, rear = cap, min(rear + front - cap, cap)
     rpm_max = motor_speed_limit_rpm(vehicle)
     steer_deg = math.degrees(_finite(cmd.steer_rad))
     estop = state is ASState.EMERGENCY
@@ -371,7 +384,7 @@ def ai2vcu_values(
             "REAR_MOTOR_SPEED_MAX": rpm_max,
         },
         "AI2VCU_Steer": {"STEER_REQUEST": min(MAX_STEER_DEG, max(-MAX_STEER_DEG, steer_deg))},
-        "AI2VCU_Brake": {"HYD_PRESS_F_REQ_pct": brake_pct, "HYD_PRESS_R_REQ_pct": brake_pct},
+        "AI2VCU_Brake": {"HYD_PRESS_F_REQ_pct": f_pct, "HYD_PRESS_R_REQ_pct": r_pct},
     }
 
 
@@ -646,6 +659,29 @@ class AiRequestView:
         if not self.brake:
             return 1.0
         return max(self.brake["HYD_PRESS_F_REQ_pct"], self.brake["HYD_PRESS_R_REQ_pct"]) / 100.0
+
+    def brake_request(self, balance: float) -> tuple[float, float | None]:
+        """Requested total brake 0..1 and its front share from the two pressures (full brake and the car's
+        balance before any brake frame).
+
+        Args:
+            balance: the car's front share at equal pressures (``VehicleParams.brake_front_fraction``).
+
+        Returns:
+            ``(brake, front_share)``; the share is None (the car's balance) without a brake request.
+        """
+        if not self.brake:
+            return 1.0, None
+        brake, front = brake_from_pressures(
+            self.brake["HYD_PRESS_F_REQ_pct"] / 100.0, self.brake["HYD_PRESS_R_REQ_pct"] / 100.0, balance
+        )
+        return brake, (front if brake > 0.0 else None)
+
+    def rear_torque_share(self) -> float | None:
+        """Rear axle's share of the requested torque (None without a torque request)."""
+        f = self.drive_f.get("FRONT_AXLE_TRQ_REQUEST", 0.0)
+        r = self.drive_r.get("REAR_AXLE_TRQ_REQUEST", 0.0)
+        return r / (f + r) if f + r > 0.0 else None
 
     def torque_nm(self, gear_ratio: float) -> float:
         """Requested wheel torque of both axles [N m]; zero with a brake request, without a forward

@@ -35,6 +35,8 @@ class ActuatorRequest:
         steer_rad: road-wheel angle request [rad], + left. torque_nm: total wheel torque, both axles [N m].
         brake: service brake request 0..1. ebs_trigger: fire the emergency brake (AI e-stop request, AS
         Emergency, or the VCU's watchdog). as_state: the AS state the AI reports (None before it does).
+        rear_torque_share: share of the torque on the rear axle 0..1; brake_front_share: share of the brake
+        force on the front axle 0..1; None (each): the car's own split (also whenever the EBS fires).
     """
 
     stamp: float
@@ -43,6 +45,15 @@ class ActuatorRequest:
     brake: float
     ebs_trigger: bool
     as_state: ASState | None
+    rear_torque_share: float | None = None
+    brake_front_share: float | None = None
+
+
+def _share(share: float | None) -> float | None:
+    """An axle share clamped to 0..1; None (the car's own split) for None or a non-finite value."""
+    if share is None or not isinstance(share, int | float) or not math.isfinite(share):
+        return None
+    return 0.0 if share < 0.0 else 1.0 if share > 1.0 else float(share)
 
 
 class VehicleIO(Protocol):
@@ -119,6 +130,8 @@ class DirectVehicleIO:
             brake=1.0 if emergency else cmd.brake,
             ebs_trigger=emergency,
             as_state=state,
+            rear_torque_share=None if emergency else _share(cmd.rear_torque_share),
+            brake_front_share=None if emergency else _share(cmd.brake_front_share),
         )
 
     def close(self) -> None:

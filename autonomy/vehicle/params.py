@@ -90,6 +90,158 @@ class VehicleParams(Params):
         """Wheel rpm at ground speed ``v_mps``."""
         return v_mps / self.tyre.radius_m * 60.0 / (2.0 * math.pi)
 
+    @property
+    def axle_drive_torque_max_nm(self) -> float:
+        """Drive torque limit of one axle at the wheels [N m]: one motor per axle, half of the car's."""
+        return 0.5 * self.max_drive_torque_nm
+
+
+def share_or(share: float | None, default: float) -> float:
+    """An axle share clamped to 0..1; ``default`` for None or a value that is not a finite number.
+
+    Args:
+        share: the requested share (of the drive torque on the rear axle, or of the brake force on the front).
+        default: the car's own split.
+
+    Returns:
+        The share to apply.
+    """
+    if share is None:
+        return default
+    try:
+        v = float(share)
+    except (TypeError, ValueError, OverflowError):
+        return default
+    if not math.isfinite(v):
+        return default
+    return 0.0 if v < 0.0 else 1.0 if v > 1.0 else v
+
+
+def brake_pressures(brake: float, front_share: float, balance: float) -> tuple[float, float]:
+    """Front and rear hydraulic pressure (fractions of full) for a total brake and its front share.
+
+    ``brake`` is the total brake force as a fraction of the force at full pressure on both axles; at equal
+    pressures the hydraulics give the front ``balance`` of the force. A share the hydraulics cannot reach at
+    this brake level (one axle beyond full pressure) moves the excess to the other axle, so the total brake
+    force is kept as long as both axles together can give it.
+
+    Args:
+        brake: total brake request 0..1. front_share: wanted front share of the brake force 0..1.
+        balance: front share at equal pressures (``VehicleParams.brake_front_fraction``), 0 < b < 1.
+
+    Returns:
+        ``(front, rear)`` pressures, each 0..1.
+    """
+    b = min(max(brake, 0.0), 1.0)
+    if b == 0.0:
+        return 0.0, 0.0
+    f = b * front_share
+    r = b - f
+    if f > balance:
+        f, r = balance, b - balance
+    elif r > 1.0 - balance:
+        f, r = b - (1.0 - balance), 1.0 - balance
+    pf = f / balance if balance > 0.0 else b
+    pr = r / (1.0 - balance) if balance < 1.0 else b
+    return min(max(pf, 0.0), 1.0), min(max(pr, 0.0), 1.0)
+
+
+def brake_from_pressures(front: float, rear: float, balance: float) -> tuple[float, float]:
+    """Total brake 0..1 and its front share from the two axle pressures (inverse of :func:`brake_pressures`).
+
+    Args:
+        front, rear: pressures, fractions of full (clamped to 0..1). balance: front share at equal pressures.
+
+    Returns:
+        ``(brake, front_share)``; the share is ``balance`` without any pressure.
+    """
+    pf = min(max(front, 0.0), 1.0)
+    pr = min(max(rear, 0.0), 1.0)
+    f = pf * balance
+    total = f + pr * (1.0 - balance)
+    if total <= 0.0:
+        return 0.0, balance
+    return total, f / total
+
+
+def split_force_limit(
+    w_front_n: float,
+    w_rear_n: float,
+    transfer: float,
+    fy_front_n: float,
+    fy_rear_n: float,
+    mu: float,
+    cap_front_n: float = math.inf,
+    cap_rear_n: float = math.inf,
+) -> float:
+    """Largest total longitudinal force [N] of a car that splits it between its axles by their grip.
+
+    Each axle gives at most what its friction circle leaves beside its lateral force,
+    ``sqrt((mu F_z)^2 - F_y^2)``, and at most its actuator cap; the loads move with the force itself,
+    ``F_z,front = w_front - transfer F``, ``F_z,rear = w_rear + transfer F``. The limit is the largest
+    ``F`` with ``F <= C_front(F) + C_rear(F)`` (bisection; with no lateral force and no cap it is
+    ``mu (w_front + w_rear)``: the whole car's friction).
+
+    Args:
+        w_front_n, w_rear_n: axle loads at zero longitudinal force (static plus downforce) [N].
+        transfer: load moved to the rear per newton of force: ``+h / L`` driving, ``-h / L`` braking.
+        fy_front_n, fy_rear_n: the axles' lateral forces [N] (sign ignored).
+        mu: the friction coefficient used.
+        cap_front_n, cap_rear_n: the actuators' largest force per axle [N].
+
+    Returns:
+        The force [N], >= 0.
+    """
+
+    def excess(f: float) -> float:
+        fzf = w_front_n - transfer * f
+        fzr = w_rear_n + transfer * f
+        df = (mu * fzf) ** 2 - fy_front_n * fy_front_n if fzf > 0.0 else -fy_front_n * fy_front_n
+        dr = (mu * fzr) ** 2 - fy_rear_n * fy_rear_n if fzr > 0.0 else -fy_rear_n * fy_rear_n
+        if df < 0.0 or dr < 0.0:
+            return -1.0  # an axle can no longer carry its lateral force
+        return min(math.sqrt(df), cap_front_n) + min(math.sqrt(dr), cap_rear_n) - f
+
+    hi = mu * max(w_front_n + w_rear_n, 0.0)
+    caps = cap_front_n + cap_rear_n
+    if caps < hi and excess(caps) >= 0.0:
+        return caps  # both actuators at their cap: nothing more to give
+    if excess(hi) >= 0.0:
+        return hi
+    if excess(0.0) < 0.0:
+        return 0.0
+    lo = 0.0
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if excess(mid) >= 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def grip_share(fz_a_n: float, fz_b_n: float, fy_a_n: float, fy_b_n: float, mu: float) -> float:
+    """Share of a longitudinal force for axle ``a`` that uses both axles' remaining grip equally.
+
+    Each axle's longitudinal capacity is what its friction circle leaves beside its lateral force; the force
+    is split in proportion, so both axles reach their limit together (without lateral force: in proportion to
+    the loads, the same utilisation on both).
+
+    Args:
+        fz_a_n, fz_b_n: the axle loads [N]. fy_a_n, fy_b_n: their lateral forces [N]. mu: friction.
+
+    Returns:
+        Axle ``a``'s share 0..1 (by loads when neither has capacity left).
+    """
+    da = (mu * fz_a_n) ** 2 - fy_a_n * fy_a_n if fz_a_n > 0.0 else 0.0
+    db = (mu * fz_b_n) ** 2 - fy_b_n * fy_b_n if fz_b_n > 0.0 else 0.0
+    ca = math.sqrt(da) if da > 0.0 else 0.0
+    cb = math.sqrt(db) if db > 0.0 else 0.0
+    if ca + cb > 1e-9:
+        return ca / (ca + cb)
+    za, zb = max(fz_a_n, 0.0), max(fz_b_n, 0.0)
+    return za / (za + zb) if za + zb > 1e-9 else 0.5
+
 
 class CanParams(Params):
     """The vehicle CAN bus."""

@@ -8,7 +8,8 @@
   _Brake (EBS and service brake status), _Speeds (wheel rpm, clamped to 0..1250), _Wheel_counts and
   VCU_STATUS (per-message timeout flags). The RES sends its boot-up frame, waits for the NMT start, then a PDO
   every 30 ms with the e-stop and go buttons of the inputs.
-* ``actuators`` drains the AI frames and returns the latest request, with the VCU's rules applied (torque
+* ``actuators`` drains the AI frames and returns the latest request (total torque and its rear share from
+  the two axle torque requests, total brake and its front share from the two pressures), with the VCU's rules applied (torque
   only with the mission running, direction forward and no brake request) and ``ebs_trigger`` set when the AI
   requests the e-stop, reports AS Emergency, or falls silent while ready or driving (no AI2VCU_Status, or its
   HANDSHAKE echo stops following, for ``heartbeat_timeout_s``).
@@ -47,7 +48,7 @@ from autonomy.vehicle.can import (
     open_bus,
 )
 from autonomy.vehicle.io import ActuatorRequest
-from autonomy.vehicle.params import CanParams, VehicleParams
+from autonomy.vehicle.params import CanParams, VehicleParams, brake_pressures, share_or
 
 log = logging.getLogger(__name__)
 
@@ -227,9 +228,10 @@ class CanVehicleIO:
                 "SHUTDOWN_CAUSE": float(self._shutdown_cause(inputs)),
             },
         )
-        gear = self.vehicle.gear_ratio
+        vp = self.vehicle
+        gear = vp.gear_ratio
         req = self._current(now)
-        rear_share = self.vehicle.rear_drive_fraction
+        rear_share = share_or(req.rear_torque_share, vp.rear_drive_fraction)
         axle_total = req.torque_nm / gear
         f_req = ai.drive_f.get("FRONT_AXLE_TRQ_REQUEST", 0.0)
         r_req = ai.drive_r.get("REAR_AXLE_TRQ_REQUEST", 0.0)
@@ -258,16 +260,20 @@ class CanVehicleIO:
                 "ANGLE_REQUEST": ai.steer.get("STEER_REQUEST", 0.0),
             },
         )
-        pct = 100.0 if ebs else req.brake * 100.0
+        balance = vp.brake_front_fraction
+        if ebs:
+            pf = pr = 1.0
+        else:
+            pf, pr = brake_pressures(req.brake, share_or(req.brake_front_share, balance), balance)
         ebs_status = (
             EBSState.TRIGGERED if ebs else (EBSState.ARMED if inputs.ebs_armed else EBSState.UNAVAILABLE)
         )
         self._send(
             "VCU2AI_Brake",
             {
-                "HYD_PRESS_F_pct": pct,
+                "HYD_PRESS_F_pct": pf * 100.0,
                 "HYD_PRESS_F_REQ_pct": ai.brake.get("HYD_PRESS_F_REQ_pct", 0.0),
-                "HYD_PRESS_R_pct": pct,
+                "HYD_PRESS_R_pct": pr * 100.0,
                 "HYD_PRESS_R_REQ_pct": ai.brake.get("HYD_PRESS_R_REQ_pct", 0.0),
                 "STATUS_BRK": float(BRK_ENGAGED if inputs.brakes_engaged else BRK_RELEASED),
                 "STATUS_EBS": float(EBS_CODE[ebs_status]),
@@ -332,7 +338,7 @@ class CanVehicleIO:
         ai = self.ai
         ebs = self._ebs_trigger()
         stamp = ai.last_rx.get("AI2VCU_Status", now)
-        brake = 1.0 if ebs else ai.brake_fraction()
+        brake, front = (1.0, None) if ebs else ai.brake_request(self.vehicle.brake_front_fraction)
         torque = 0.0 if ebs else ai.torque_nm(self.vehicle.gear_ratio)
         return ActuatorRequest(
             stamp=stamp,
@@ -341,6 +347,8 @@ class CanVehicleIO:
             brake=brake,
             ebs_trigger=ebs,
             as_state=ai.as_state,
+            rear_torque_share=ai.rear_torque_share() if torque > 0.0 else None,
+            brake_front_share=front,
         )
 
     def actuators(self, now: float) -> ActuatorRequest | None:

@@ -145,3 +145,25 @@ def test_prediction_moves_the_pose_to_now():
     st = msgs.VehicleState(1.0, 0.0, 0.0, 0.0, 10.0, yaw_rate=0.0)
     p = predict(st, 1.05)
     assert p.x == pytest.approx(0.5) and p.stamp == 1.05
+
+
+def test_load_split_caps_only_once_the_gated_command_carries_the_shares():
+    """The node asks for the axle split at once but keeps the fixed split's caps until CMD_SAFE is seen to
+    carry the shares: a safety gate that drops them never leaves an axle overloaded."""
+    rt, node = make(torque_split="load")
+    publish(rt, 0.0, ASState.DRIVING, y=0.0, v=3.0, speed=20.0)
+    node.step(0.0)
+    cmd = rt.bus.latest(topics.CMD)
+    assert cmd.torque_nm > 0.0 and cmd.rear_torque_share is not None
+    assert not node.follower.split_applied
+    # a gate that drops the shares: still the fixed split's caps
+    rt.bus.publish(topics.CMD_SAFE, msgs.ControlCommand(0.0, cmd.steer_rad, cmd.torque_nm, 0.0, 20.0))
+    publish(rt, 0.02, ASState.DRIVING, y=0.0, v=3.0, speed=20.0)
+    node.step(0.02)
+    fixed_cap = rt.bus.latest(topics.CMD).torque_nm
+    assert not node.follower.split_applied
+    rt.bus.publish(topics.CMD_SAFE, msgs.ControlCommand(0.02, 0.0, fixed_cap, 0.0, 20.0, 0.6))
+    publish(rt, 0.04, ASState.DRIVING, y=0.0, v=3.0, speed=20.0)
+    node.step(0.04)
+    assert node.follower.split_applied
+    assert rt.bus.latest(topics.CMD).torque_nm > 1.3 * fixed_cap

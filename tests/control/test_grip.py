@@ -44,13 +44,16 @@ def axle_usage(v: float, ay: float, force: float, driving: bool) -> tuple[float,
 @pytest.mark.parametrize("v", [0.0, 10.0, 20.0])
 def test_straight_line_limits_equal_the_planners_traction_limits(v: float) -> None:
     for share in (0.7, 1.0):
-        assert axle_force_limits(VP, v, 0.0, share) == pytest.approx(traction_limits(VP, v, share), rel=1e-9)
+        for split in ("fixed", "load"):
+            assert axle_force_limits(VP, v, 0.0, share, split) == pytest.approx(
+                traction_limits(VP, v, share, split), rel=1e-9
+            )
 
 
 @pytest.mark.parametrize("ay", [4.0, 8.0, 12.0])
 def test_the_limiting_axle_sits_exactly_on_its_friction_circle(ay: float) -> None:
     v = 12.0
-    drive, brake = axle_force_limits(VP, v, ay, 1.0)
+    drive, brake = axle_force_limits(VP, v, ay, 1.0, "fixed")
     use_d = axle_usage(v, ay, drive, driving=True)
     use_b = axle_usage(v, ay, brake, driving=False)
     assert max(use_d) == pytest.approx(1.0, abs=1e-9)
@@ -63,11 +66,12 @@ def test_the_limiting_axle_sits_exactly_on_its_friction_circle(ay: float) -> Non
 
 def test_limits_shrink_with_cornering_and_vanish_at_the_lateral_limit() -> None:
     v = 12.0
-    brakes = [axle_force_limits(VP, v, ay, 0.9)[1] for ay in np.linspace(0.0, 14.0, 15)]
+    brakes = [axle_force_limits(VP, v, ay, 0.9, "fixed")[1] for ay in np.linspace(0.0, 14.0, 15)]
     assert all(b1 < b0 for b0, b1 in zip(brakes, brakes[1:], strict=False))
     # at 12 m/s^2 (80 % of the grip) only a third of the straight-line braking is left
     assert brakes[12] / brakes[0] == pytest.approx(0.35, abs=0.03)
-    assert axle_force_limits(VP, v, 16.0, 0.9) == (0.0, 0.0)
+    assert axle_force_limits(VP, v, 16.0, 0.9, "fixed") == (0.0, 0.0)
+    assert axle_force_limits(VP, v, 16.0, 0.9, "load") == (0.0, 0.0)
 
 
 def test_lateral_capacity_moves_with_the_load() -> None:
@@ -118,7 +122,8 @@ def drive(path: msgs.Path, combined: bool, t_end: float = 6.0) -> dict[str, floa
     car = VehicleSim(VP, -25.0, 0.0, 0.0)
     params = ControlParams()
     follower = PathFollower(params, MissionParams(), VP)
-    pid = SpeedPid(params.speed_pid, VP)
+    follower.split_applied = True
+    pid = SpeedPid(params.speed_pid, VP, "fixed")
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path.xy, axis=0).T))])
     max_beta = max_rear_slip = max_off = 0.0
     dt, t = 0.02, 0.0
@@ -127,13 +132,15 @@ def drive(path: msgs.Path, combined: bool, t_end: float = 6.0) -> dict[str, floa
         if combined:
             cmd = follower.command(path, st, t, dt)
             steer, torque, brake = cmd.steer_rad, cmd.torque_nm, cmd.brake
+            shares = (cmd.rear_torque_share, cmd.brake_front_share)
         else:
             pp = pure_pursuit(path.xy, st.x, st.y, st.yaw, st.vx, params.pure_pursuit, VP, s)
             v_ref = float(np.interp(pp.s_m + params.speed_preview_s * st.vx + 0.5, s, path.speed))
             lon = pid.update(v_ref, st.vx, 0.0, dt)
             steer, torque, brake = follower.rate_limited(pp.steer_rad, dt), lon.torque_nm, lon.brake
+            shares = (None, None)
         for _ in range(4):
-            car.step(dt / 4, steer, torque, brake, False)
+            car.step(dt / 4, steer, torque, brake, False, *shares)
         t += dt
         if car.vx > 3.0:
             max_beta = max(max_beta, abs(math.atan2(car.vy, car.vx)))

@@ -93,3 +93,32 @@ def test_lateral_velocity_near_the_limit_on_the_simulators_dynamics() -> None:
     assert float(np.max(np.abs(vx_err))) < 0.3 and ekf.stats.wheel_rejected > 100
     assert math.hypot(st.x - car.x, st.y - car.y) < 0.3 and car.distance_m > 110.0
     assert st.valid
+
+
+def test_slip_ratios_follow_the_commanded_axle_split() -> None:
+    """Driving at 6 m/s^2 on a straight: the slip ratio of each axle is its share of the force over its load
+    (inverse longitudinal magic formula); the split the controller commands moves it, NaN keeps the car's."""
+    model = AxleSlipModel(VP, 0.1, 0.95)
+    for _ in range(200):
+        model.update_load_transfer(6.0, 0.005)
+    fixed = model.slip_ratios(10.0, 6.0, 0.0, 0.0, 0.0)
+    model.set_split(0.8, None)
+    rear_heavy = model.slip_ratios(10.0, 6.0, 0.0, 0.0, 0.0)
+    assert rear_heavy[1] > fixed[1] and rear_heavy[0] < fixed[0]
+    # the analytic slip of the rear: F_xr / (mu F_zr) = sin(Cx atan(Bx s))
+    m, t = VP.mass_kg, VP.tyre
+    v2 = 100.0
+    resist = 0.5 * VP.air_density_kgpm3 * VP.cda_m2 * v2 + VP.rolling_resistance * (m * 9.81 + VP.downforce_n(10.0))
+    fx = m * 6.0 + resist
+    fzr = m * 9.81 * (1 - VP.front_mass_fraction) + VP.downforce_n(10.0) * (1 - VP.front_mass_fraction)
+    fzr += model.k_lt * model.ax_lt_mps2
+    use = 0.8 * fx / (t.mu * fzr)
+    assert rear_heavy[1] == pytest.approx(math.tan(math.asin(use) / t.Cx) / t.Bx, rel=1e-9)
+    model.set_split(math.nan, math.inf)
+    assert model.slip_ratios(10.0, 6.0, 0.0, 0.0, 0.0) == fixed
+    # braking: the front share of the brake force
+    model.set_split(None, 0.9)
+    f_b, r_b = model.slip_ratios(10.0, -6.0, 0.0, 0.0, 0.0)
+    model.set_split(None, None)
+    f0, r0 = model.slip_ratios(10.0, -6.0, 0.0, 0.0, 0.0)
+    assert f_b < f0 < 0.0 and r0 < r_b <= 0.0

@@ -199,12 +199,15 @@ def test_skidpad_run():
     beyond = float((np.array([car.x, car.y]) - o) @ fwd)
     assert 0.0 < beyond < 25.0
     xy = np.array([(x, y) for x, y, *_ in car.log])
-    # the circles were driven on the lane centre radius (off the entry / exit straight through the origin)
+    # the circles were driven on the line inside the lane: the inner cone ring (7.475 m on this layout) plus
+    # half the car, the cone and the clearance (off the entry / exit straight and the transitions)
     r = np.minimum(np.hypot(*(xy - centres[0]).T), np.hypot(*(xy - centres[1]).T))
     side = (xy - o) @ np.array([-fwd[1], fwd[0]])
-    on_circle = np.abs(side) > 1.0
+    on_circle = np.abs(side) > 1.5
     assert on_circle.sum() > 100
-    assert np.max(np.abs(r[on_circle] - 9.125)) < 0.3
+    r_line = 7.475 + 0.5 * VP.width_m + 0.114 + MissionParams().skidpad_inner_clearance_m
+    assert logic.line_radius_m == pytest.approx(r_line, abs=0.02)
+    assert np.max(np.abs(r[on_circle] - r_line)) < 0.05
 
 
 @needs_tracks

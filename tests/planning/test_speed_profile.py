@@ -132,3 +132,63 @@ def test_closed_loop_profile_is_periodic():
     assert np.all(np.hypot(fx, fy) <= grip * (1 + 1e-6) + 1e-6)
     # two identical halves: the same speeds
     assert np.allclose(v[:200], v[200:], atol=1e-6)
+
+
+def test_axle_limits_follow_the_controllers_split() -> None:
+    """With the split by load (the controller's default) the axle limit is the whole car's friction less the
+    rear motor's cap: 14.2 m/s^2 at a launch, braking at mu g; the fixed 50/50 split: the front's 8.3 m/s^2."""
+    from autonomy.planning.speed_profile import traction_limits
+
+    m = VP.mass_kg
+    drive_l, brake_l = traction_limits(VP, 0.0, 1.0, "load")
+    drive_f, brake_f = traction_limits(VP, 0.0, 1.0, "fixed")
+    k = VP.cog_height_m / VP.wheelbase_m
+    mu = VP.tyre.mu
+    cap = VP.axle_drive_torque_max_nm / VP.tyre.radius_m
+    assert drive_l == pytest.approx((cap + mu * m * G * VP.front_mass_fraction) / (1.0 + mu * k), rel=1e-6)
+    assert brake_l == pytest.approx(mu * m * G, rel=1e-9)
+    assert drive_f / m == pytest.approx(mu * G * VP.front_mass_fraction / (0.5 + mu * k), rel=1e-9)
+    assert drive_l / m == pytest.approx(14.2, abs=0.01) and drive_f / m == pytest.approx(8.34, abs=0.01)
+    with pytest.raises(ValueError, match="split"):
+        traction_limits(VP, 0.0, 1.0, "sometimes")
+    # a 75 m launch planned with the load split is faster than with the fixed one, and at most the QSS
+    s = np.arange(0.0, 75.25, 0.25)
+    t = {
+        sp: lap_time_s(s, speed_profile(s, np.zeros(len(s)), SpeedLimits.from_vehicle(VP, axle_limits=True, split=sp),
+                                        v_start=0.0))
+        for sp in ("load", "fixed")
+    }
+    t_qss = lap_time_s(s, speed_profile(s, np.zeros(len(s)), SpeedLimits.from_vehicle(VP), v_start=0.0))
+    assert t_qss <= t["load"] < t["fixed"]
+    assert t["load"] < 1.01 * t_qss
+
+
+def test_acceleration_reference_counts_the_run_up_to_the_start_line():
+    """The judge starts the clock when the car's front crosses the start line, the car having left the
+    staging pose at rest: the reference lap is timed the same way."""
+    from types import SimpleNamespace
+
+    vp = VehicleParams()
+    front = vp.footprint_offset_m + 0.5 * vp.length_m
+    lim = SpeedLimits.from_vehicle(vp)
+
+    def layout(run_up: float) -> SimpleNamespace:
+        x0 = front + run_up
+        return SimpleNamespace(
+            kind="acceleration",
+            start_xy=(0.0, 0.0),
+            start_yaw=0.0,
+            start_line=np.array([[x0, 1.5], [x0, -1.5]]),
+            finish_line=np.array([[x0 + 75.0, 1.5], [x0 + 75.0, -1.5]]),
+        )
+
+    s = np.arange(0.0, 80.0 + 1e-9, 0.05)
+    v = speed_profile(s, np.zeros(len(s)), lim, v_start=0.0)
+    t = np.concatenate([[0.0], np.cumsum(2.0 * np.diff(s) / np.maximum(v[:-1] + v[1:], 1e-9))])
+    for run_up in (0.0, 0.3, 2.0, 5.0):
+        expect = float(np.interp(run_up + 75.0, s, t) - np.interp(run_up, s, t))
+        assert qss_lap_time(layout(run_up), vp) == pytest.approx(expect, rel=1e-3)
+    # without the staging pose: 75 m from standstill; a run-up only makes the timed part shorter
+    bare = qss_lap_time(SimpleNamespace(kind="acceleration"), vp)
+    assert bare == pytest.approx(qss_lap_time(layout(0.0), vp), rel=1e-3)
+    assert qss_lap_time(layout(2.0), vp) < bare - 0.1

@@ -402,3 +402,17 @@ def test_invariants_over_random_sequences(seq):
         if state is ASState.EMERGENCY and prev_state is not ASState.EMERGENCY:
             emergency_since = t
         prev_state, prev_go = state, inp.go
+
+
+def test_gate_passes_valid_axle_shares_only_in_driving():
+    cmd = ControlCommand(1.0, 0.0, 300.0, 0.0, 8.0, rear_torque_share=0.7, brake_front_share=0.6)
+    out = gate_command(ASState.DRIVING, cmd, 2.0)
+    assert (out.rear_torque_share, out.brake_front_share) == (0.7, 0.6)
+    # a share that is no fraction is dropped: the car's own split, never more torque on one axle
+    for bad in (float("nan"), -0.1, 1.5, float("inf")):
+        out = gate_command(ASState.DRIVING, ControlCommand(1.0, 0.0, 300.0, 0.0, 8.0, bad, bad), 2.0)
+        assert out.rear_torque_share is None and out.brake_front_share is None and out.torque_nm == 300.0
+    # braking outside AS Driving is at the car's own balance
+    for state in (ASState.EMERGENCY, ASState.READY, ASState.FINISHED):
+        out = gate_command(state, cmd, 2.0)
+        assert out.brake == 1.0 and out.rear_torque_share is None and out.brake_front_share is None

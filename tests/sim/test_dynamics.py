@@ -400,3 +400,100 @@ def test_euler_agrees_with_rk4_in_a_turn() -> None:
         run(sim, 3.0, hold_speed(VP, 10.0, 0.08))
     assert b.yaw_rate == pytest.approx(a.yaw_rate, rel=0.02)
     assert math.hypot(b.x - a.x, b.y - a.y) < 0.5
+
+
+# ------------------------------------------------------------------------------------- axle split inputs
+def test_share_inputs_match_the_analytic_straight_line_traction_limits() -> None:
+    """Rear-wheel drive (share 1) at the traction limit: ``m a = mu (F_zr0 + m a h / L) - c_rr m g``, so
+    ``a = (mu F_zr0 - c_rr m g) / (m - mu m h / L)``; the load split ``F_zr / (F_zf + F_zr)`` uses the whole
+    car's friction, ``a = (mu - c_rr) g``; the default 3-entry input is the fixed 50/50 split."""
+    p = dynamics_constants(VP)
+    m, mu, crr = VP.mass_kg, VP.tyre.mu, VP.rolling_resistance
+    k = m * VP.cog_height_m / VP.wheelbase_m
+    big = 10.0 * m * G
+    v = 0.5  # below the blend: the kinematic model
+    p0 = p._replace(kdrag=0.0, kaf=0.0, kar=0.0)  # no aerodynamics
+    a_rwd = (mu * p.fzr0 - crr * m * G) / (m - mu * k)
+    x = [0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, a_rwd]
+    assert vehicle_dynamics(x, (0.0, big, 0.0, 1.0, 0.65), p0)[VX] == pytest.approx(a_rwd, rel=1e-9)
+    a_car = (mu - crr) * G
+    x[7] = a_car
+    fzf, fzr, *_ = axle_longitudinal(0.5, a_car, big, 0.0, p0)
+    share = fzr / (fzf + fzr)
+    assert vehicle_dynamics(x, (0.0, big, 0.0, share, 0.65), p0)[VX] == pytest.approx(a_car, rel=1e-9)
+    # 3 entries: the constants' split
+    mid = (0.0, 0.6 * big / 10.0, 0.0)
+    assert vehicle_dynamics(x, mid, p0)[VX] == vehicle_dynamics(x, (*mid, 0.5, 0.65), p0)[VX]
+    assert vehicle_dynamics(x, mid, p0)[VX] != vehicle_dynamics(x, (*mid, 0.7, 0.65), p0)[VX]
+    # braking: all on the front axle, the front's friction only
+    x[7] = 0.0
+    _, _, fxf, fxr, _ = axle_longitudinal(0.5, 0.0, 0.0, big, p0, None, 1.0)
+    assert fxr == 0.0 and fxf == -big
+
+
+def test_sim_launch_with_the_load_split_keeps_both_axles_within_their_friction() -> None:
+    """Launch for 1 s at 95 % of the whole car's traction (less the rear motor's cap, 14.2 m/s^2): split by
+    the rear load, neither axle asks for more than its friction (no wheel spin) and the car reaches ~13 m/s;
+    the fixed 50/50 split asks the front for up to ~1.6 times its friction."""
+    torque = 0.95 * 14.2 * VP.mass_kg * VP.tyre.radius_m
+    p = dynamics_constants(VP)
+
+    def launch(load: bool) -> tuple[float, float]:
+        sim = VehicleSim(VP, 0.0, 0.0, 0.0)
+        worst = 0.0
+        for i in range(200):
+            x = sim._x
+            share = p.fzr0 + p.k_lt * x[7]
+            share = share / (p.fzf0 + p.fzr0) if load else None
+            sim.step(DT, 0.0, torque, 0.0, False, share)
+            u = sim._u
+            fzf, fzr, fxf, fxr, _ = axle_longitudinal(sim.vx, sim._x[7], u[1], u[2], p, u[3], u[4])
+            if i > 20:
+                worst = max(worst, fxf / (VP.tyre.mu * fzf), fxr / (VP.tyre.mu * fzr))
+        return sim.vx, worst
+
+    v_load, use_load = launch(True)
+    _, use_fixed = launch(False)
+    assert use_load < 1.0
+    assert v_load == pytest.approx(0.95 * 14.2, abs=0.8)
+    assert use_fixed > 1.4
+
+
+def test_sim_share_inputs_are_clamped_and_bad_values_keep_the_default() -> None:
+    ref = VehicleSim(VP, 0.0, 0.0, 0.0)
+    bad = VehicleSim(VP, 0.0, 0.0, 0.0)
+    for _ in range(100):
+        ref.step(DT, 0.0, 600.0, 0.0, False)
+        bad.step(DT, 0.0, 600.0, 0.0, False, math.nan, math.inf)
+    assert bad.vx == ref.vx and bad.axle_torques_nm == ref.axle_torques_nm
+    # a share beyond 1 is 1, and the rear motor's cap (half the car's torque) is never exceeded
+    over = VehicleSim(VP, 0.0, 0.0, 0.0)
+    for _ in range(100):
+        over.step(DT, 0.0, VP.max_drive_torque_nm, 0.0, False, 7.0)
+    front, rear = over.axle_torques_nm
+    assert front == pytest.approx(0.0, abs=1e-9)
+    assert rear == pytest.approx(VP.axle_drive_torque_max_nm, rel=1e-6)
+
+
+def test_sim_brake_front_share_moves_force_without_adding_any() -> None:
+    """A front share other than the hydraulic balance changes the pressures, not the total (as long as the
+    pressures allow); a share the rear cannot reach at this brake is moved to the front."""
+    sims = {}
+    for share in (None, 0.8, 0.4):
+        sim = VehicleSim(VP, 0.0, 0.0, 0.0)
+        sim.step(DT, 0.0, 0.0, 0.5, False, None, share)
+        for _ in range(50):
+            sim.step(DT, 0.0, 0.0, 0.5, False, None, share)
+        sims[share] = sim
+    f0 = sims[None].brake_force_n
+    assert sims[0.8].brake_force_n == pytest.approx(f0, rel=1e-9)
+    assert sims[0.8].brake_front_share == pytest.approx(0.8)
+    assert sims[None].brake_front_share == pytest.approx(VP.brake_front_fraction)
+    # 0.4 of 0.5 on the front, 0.3 on the rear: the rear's full pressure gives 0.35: reachable
+    assert sims[0.4].brake_front_share == pytest.approx(0.4) and sims[0.4].brake_force_n == pytest.approx(f0)
+    full = VehicleSim(VP, 0.0, 0.0, 0.0)
+    for _ in range(200):
+        full.step(DT, 0.0, 0.0, 1.0, False, None, 0.2)
+    # the rear is at full pressure: the rest goes to the front, the total stays full
+    assert full.brake_force_n == pytest.approx(VP.max_brake_force_n, rel=1e-6)
+    assert full.brake_front_share == pytest.approx(VP.brake_front_fraction, rel=1e-6)

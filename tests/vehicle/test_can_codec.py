@@ -361,3 +361,68 @@ def test_bad_frames_never_change_the_request(frames):
         ai.apply(0.1, f) if f is not None else None
     assert (ai.torque_nm(3.5), ai.brake_fraction(), ai.steer_rad(), dict(ai.status)) == before
     assert c.counters.rejected == len(frames)
+
+
+# ------------------------------------------------------------------------------------------ axle split
+def _driving() -> ASStatus:
+    return ASStatus(0.0, ASState.DRIVING, Mission.TRACKDRIVE, EBSState.ARMED)
+
+
+def test_frames_carry_distinct_front_and_rear_torque_requests() -> None:
+    cmd = ControlCommand(0.0, 0.0, 800.0, 0.0, 10.0, rear_torque_share=0.7)
+    v = ai2vcu_values(cmd, _driving(), None, handshake=True, vehicle=VP)
+    f = v["AI2VCU_Drive_F"]["FRONT_AXLE_TRQ_REQUEST"]
+    r = v["AI2VCU_Drive_R"]["REAR_AXLE_TRQ_REQUEST"]
+    assert (f + r) * VP.gear_ratio == pytest.approx(800.0)
+    assert r / (f + r) == pytest.approx(0.7)
+    # the rear motor's cap (195 N m): the excess goes to the front, the total is kept
+    big = ai2vcu_values(ControlCommand(0.0, 0.0, 1200.0, 0.0, 10.0, rear_torque_share=0.9), _driving(), None,
+                        handshake=True, vehicle=VP)
+    assert big["AI2VCU_Drive_R"]["REAR_AXLE_TRQ_REQUEST"] == pytest.approx(195.0)
+    assert big["AI2VCU_Drive_F"]["FRONT_AXLE_TRQ_REQUEST"] == pytest.approx(1200.0 / VP.gear_ratio - 195.0)
+    # no share: the car's fixed split
+    d = ai2vcu_values(ControlCommand(0.0, 0.0, 800.0, 0.0, 10.0), _driving(), None, handshake=True, vehicle=VP)
+    assert d["AI2VCU_Drive_R"]["REAR_AXLE_TRQ_REQUEST"] == pytest.approx(800.0 * VP.rear_drive_fraction / 3.5)
+
+
+def test_frames_carry_distinct_front_and_rear_pressures_and_round_trip() -> None:
+    codec = AdsDvCodec()
+    cmd = ControlCommand(0.0, 0.0, 0.0, 0.4, 5.0, brake_front_share=0.8)
+    v = ai2vcu_values(cmd, _driving(), None, handshake=True, vehicle=VP)
+    pf, pr = v["AI2VCU_Brake"]["HYD_PRESS_F_REQ_pct"], v["AI2VCU_Brake"]["HYD_PRESS_R_REQ_pct"]
+    bal = VP.brake_front_fraction
+    assert pf == pytest.approx(100.0 * 0.4 * 0.8 / bal, abs=0.25)
+    assert pr == pytest.approx(100.0 * 0.4 * 0.2 / (1.0 - bal), abs=0.25)
+    # the VCU side reads back the total and the share from the two pressures (through real frames)
+    view = AiRequestView()
+    frame = codec.decode(codec.encode("AI2VCU_Brake", v["AI2VCU_Brake"]))
+    assert frame is not None
+    view.apply(0.0, frame)
+    brake, front = view.brake_request(bal)
+    assert brake == pytest.approx(0.4, abs=0.005) and front == pytest.approx(0.8, abs=0.01)
+    # equal pressures without a share, as before
+    eq = ai2vcu_values(ControlCommand(0.0, 0.0, 0.0, 0.4, 5.0), _driving(), None, handshake=True, vehicle=VP)
+    assert eq["AI2VCU_Brake"]["HYD_PRESS_F_REQ_pct"] == eq["AI2VCU_Brake"]["HYD_PRESS_R_REQ_pct"] == 40.0
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_shares_fall_back_to_the_fixed_split(bad: float) -> None:
+    ref = ai2vcu_values(ControlCommand(0.0, 0.0, 600.0, 0.0, 5.0), _driving(), None, handshake=True, vehicle=VP)
+    got = ai2vcu_values(ControlCommand(0.0, 0.0, 600.0, 0.0, 5.0, bad, bad), _driving(), None, handshake=True,
+                        vehicle=VP)
+    assert got == ref
+    brk = ai2vcu_values(ControlCommand(0.0, 0.0, 0.0, 0.3, 5.0, bad, bad), _driving(), None, handshake=True,
+                        vehicle=VP)
+    assert brk["AI2VCU_Brake"]["HYD_PRESS_F_REQ_pct"] == brk["AI2VCU_Brake"]["HYD_PRESS_R_REQ_pct"] == 30.0
+
+
+def test_out_of_range_shares_are_clamped_and_never_add_force() -> None:
+    v = ai2vcu_values(ControlCommand(0.0, 0.0, 600.0, 0.0, 5.0, rear_torque_share=3.0), _driving(), None,
+                      handshake=True, vehicle=VP)
+    f, r = v["AI2VCU_Drive_F"]["FRONT_AXLE_TRQ_REQUEST"], v["AI2VCU_Drive_R"]["REAR_AXLE_TRQ_REQUEST"]
+    assert f == 0.0 and (f + r) * VP.gear_ratio == pytest.approx(600.0)
+    b = ai2vcu_values(ControlCommand(0.0, 0.0, 0.0, 0.2, 5.0, brake_front_share=-1.0), _driving(), None,
+                      handshake=True, vehicle=VP)
+    # all on the rear axle: 0.2 of the car's full force needs 0.2 / 0.35 of the rear pressure, none in front
+    assert b["AI2VCU_Brake"]["HYD_PRESS_F_REQ_pct"] == 0.0
+    assert b["AI2VCU_Brake"]["HYD_PRESS_R_REQ_pct"] == pytest.approx(100.0 * 0.2 / 0.35, abs=0.25)

@@ -276,7 +276,9 @@ def test_emulator_zero_torque_with_brake_and_outside_running():
         ai.send(codec.encode("AI2VCU_Drive_F", {"FRONT_AXLE_TRQ_REQUEST": 100.0}))
         ai.send(codec.encode("AI2VCU_Brake", {"HYD_PRESS_F_REQ_pct": 10.0}))
         req = io.actuators(0.0)
-        assert req is not None and req.torque_nm == 0.0 and req.brake == pytest.approx(0.1)
+        # front pressure only: the front's share of full brake force (balance 0.65) and a front share of 1
+        assert req is not None and req.torque_nm == 0.0 and req.brake == pytest.approx(0.1 * 0.65)
+        assert req.brake_front_share == pytest.approx(1.0)
         ai.send(codec.encode("AI2VCU_Brake", {}))
         req = io.actuators(0.01)
         assert req.torque_nm == pytest.approx(350.0)
