@@ -123,8 +123,8 @@ class MemoryParams(Params):
 
 
 class PlanningParams(Params):
-    max_speed_mps: float = param(8.0, 0.5, 30.0, "m/s", "speed cap while the map is unknown", tunable=True)
-    lateral_accel_mps2: float = param(6.0, 1.0, 20.0, "m/s^2", "lateral acceleration budget", tunable=True)
+    max_speed_mps: float = param(11.0, 0.5, 30.0, "m/s", "speed cap while the map is unknown", tunable=True)
+    lateral_accel_mps2: float = param(9.0, 1.0, 20.0, "m/s^2", "lateral acceleration budget", tunable=True)
     decel_mps2: float = param(8.0, 1.0, 20.0, "m/s^2", "braking budget", tunable=True)
     rate_hz: float = param(10.0, 1.0, 50.0, "Hz")
     horizon_m: float = param(40.0, 5.0, 200.0, "m", "length of the planned path ahead of the car")
