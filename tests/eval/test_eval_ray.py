@@ -90,6 +90,6 @@ def test_ray_timeout_and_crash(local_ray: None, tmp_path: Path) -> None:
     specs, variants, tracks = _plan([14, 15, 1])
     specs = [s for s in specs if s.variant == 0]
     rows = evaluate(specs, variants, tracks, tmp_path, RayBackend(kill_grace_s=5.0), run_fn=fakes.fake_run,
-                    timeout_s=2.0)
+                    timeout_s=8.0)  # the hang sleeps 60 s; the normal run has margin on a loaded machine
     assert [r["status"] for r in rows] == ["timeout", "crashed", "finished"]
     assert rows[2]["cones_hit"] == 1 and (tmp_path / rows[2]["trace_file"]).is_file()
