@@ -89,7 +89,9 @@ def test_ray_matches_local(local_ray: None, tmp_path: Path) -> None:
 def test_ray_timeout_and_crash(local_ray: None, tmp_path: Path) -> None:
     specs, variants, tracks = _plan([14, 15, 1])
     specs = [s for s in specs if s.variant == 0]
-    rows = evaluate(specs, variants, tracks, tmp_path, RayBackend(kill_grace_s=5.0), run_fn=fakes.fake_run,
-                    timeout_s=8.0)  # the hang sleeps 60 s; the normal run has margin on a loaded machine
+    # the hang is stopped in its worker by the run's own alarm after 2 s; the backend's force-cancel (its
+    # budget counts from submission, so it includes a new worker's start-up, which takes more than 5 s on a
+    # loaded machine) keeps its default grace
+    rows = evaluate(specs, variants, tracks, tmp_path, RayBackend(), run_fn=fakes.fake_run, timeout_s=2.0)
     assert [r["status"] for r in rows] == ["timeout", "crashed", "finished"]
     assert rows[2]["cones_hit"] == 1 and (tmp_path / rows[2]["trace_file"]).is_file()
