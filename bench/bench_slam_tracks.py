@@ -6,8 +6,8 @@ CNN, the EKF and GraphSLAM: nothing is taken from ground truth) and one line pri
 
 * laps driven, pose RMSE of the SLAM pose over the whole run (target <= 0.20 m over 10 laps);
 * the odometry-only drift (EKF dead reckoning, no SLAM) at the end of the first lap, beside it;
-* map RMSE of the final map (frozen at loop closure after the first lap; target <= 0.15 m), mapped
-  cones / true cones, duplicated cones (target 0) and missing cones (target 0: every cone mapped);
+* map RMSE of the final map (frozen at loop closure after the first lap; target <= 0.15 m), the number
+  of mapped cones, duplicated cones (target 0) and missing cones (target 0: every cone mapped);
 * cones hit, the run's real-time factor.
 
 Then a verdict per target over all tracks. The runs are lockstep (seed ``--seed``), so every number but
