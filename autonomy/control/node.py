@@ -52,7 +52,8 @@ class PathFollower:
         self.ax_load_mps2 = 0.0  # [m/s^2] measured acceleration through the car's pitch lag (axle loads)
         self._shares: tuple[float | None, float | None] = (None, None)
         self.split_applied = False  # the gated command carries the axle shares (set by the node)
-        self.mpc = LateralMpc(params.mpc, vehicle) if mission.controller == "mpc" else None
+        self.mpc = LateralMpc(params.mpc, vehicle) if mission.controller in ("mpc", "mpc_raceline") else None
+        self.mpc_raceline_only = mission.controller == "mpc_raceline"
         self.steer_rad = 0.0
         self._path_id: int | None = None
         self._s: np.ndarray = np.zeros(0)
@@ -136,13 +137,14 @@ class PathFollower:
         speed = path.speed if len(path.speed) == len(xy) else np.zeros(len(xy))
         cp = closest_point(xy, s, state.x, state.y, self._window(s))
         self._last_index = cp.index
-        s_look = cp.s + p.speed_preview_s * v + 0.5
+        preview = p.raceline_speed_preview_s if path.kind == "raceline" else p.speed_preview_s
+        s_look = cp.s + preview * v + 0.5
         v_ref = float(np.interp(s_look, s, speed))
         ds = 1.0
         dv = float(np.interp(s_look + ds, s, speed)) - float(np.interp(max(s_look - ds, 0.0), s, speed))
         a_ref = 0.0 if s_look >= s[-1] else v_ref * dv / (2.0 * ds)
         steer: float | None = None
-        if self.mpc is not None:
+        if self.mpc is not None and (path.kind == "raceline" or not self.mpc_raceline_only):
             mp = p.mpc
             kappa = path.curvature if len(path.curvature) == len(xy) else np.zeros(len(xy))
             vh, kh = horizon_reference(s, kappa, speed, cp.s, max(v, 0.5), mp.horizon, mp.dt_s)

@@ -57,6 +57,15 @@ class ControlParams(Params):
     pose_max_age_s: float = param(0.1, 0.01, 2.0, "s", "older pose (and odometry): brake")
     stale_brake: float = param(0.6, 0.0, 1.0, "", "brake request when the path or pose is stale or invalid")
     speed_preview_s: float = param(0.3, 0.0, 2.0, "s", "the target speed is read this far ahead of the car")
+    raceline_speed_preview_s: float = param(
+        0.3,
+        0.0,
+        2.0,
+        "s",
+        "the same on the closed raceline (its profile keeps each axle in its friction circle); 0.15 s gains "
+        "about 2 % of lap time on most layouts but brushes cones in the hairpins of the smallest ones",
+        tunable=True,
+    )
     lateral_preview_s: float = param(
         0.4,
         0.0,

@@ -44,7 +44,7 @@ from autonomy.planning.raceline import (
     min_curvature_raceline,
     reference_from_boundaries,
 )
-from autonomy.planning.speed_profile import SpeedLimits, speed_profile
+from autonomy.planning.speed_profile import SpeedLimits, axle_table, speed_profile
 from autonomy.vehicle.params import VehicleParams
 
 log = logging.getLogger(__name__)
@@ -968,6 +968,9 @@ class TrackdriveMission(AutocrossMission):
         self.race_v: np.ndarray | None = None
         self.raceline_failed = False
         self._race_idx: int | None = None
+        self._lap_m = 0.0  # [m] driven since the last lap was counted
+        # the raceline's per-axle limits (tens of milliseconds to tabulate): now, not in the cycle that builds it
+        axle_table(self.vp, self.pp.raceline.grip_scale, self.mp.torque_split or "fixed")
 
     def _plan(self, inp: MissionInput) -> _Plan | None:
         can_build = self.raceline is None and not self.raceline_failed and self.lap_loop is not None
@@ -980,8 +983,12 @@ class TrackdriveMission(AutocrossMission):
     def _advance(self, inp: MissionInput, plan: _Plan | None) -> None:
         t = self.trajectory
         if not t or math.hypot(inp.x - t[-1][0], inp.y - t[-1][1]) >= 0.5:
+            if t:
+                self._lap_m += math.hypot(inp.x - t[-1][0], inp.y - t[-1][1])
             t.append((inp.x, inp.y))
         lap_done = self._count(inp)
+        if lap_done:
+            self._lap_m = 0.0
         if lap_done and self.lap_loop is None and len(t) > 20:
             # the first lap's trajectory, from the line back to the line: a closed loop inside the track
             self.lap_loop = np.asarray(t)
@@ -1024,10 +1031,37 @@ class TrackdriveMission(AutocrossMission):
             grip_scale=self.pp.raceline.grip_scale,
             v_max_mps=float(self.mp.max_speed_mps or 20.0),
             a_brake_max_mps2=self.pp.decel_mps2 * 1.5,
+            combined=True,
         )
         self.race_v = speed_profile(line.s, line.curvature, limits, closed=True)
         self.raceline = line
         self.race_left, self.race_right = left, right
+
+    def _pre_stop(self, inp: MissionInput, window: np.ndarray, i_car: int) -> None:
+        """On the last lap, fix the stop point ``stop_after_finish_m`` past the finish line as soon as it lies
+        on the window ahead: the car brakes for it from the raceline speed in time to stop inside the stop
+        zone (set only after crossing the line, at full speed it would stop far beyond it)."""
+        target = int(self.mp.laps or 10)
+        if self.stop_xy is not None or self.laps != target - 1 or len(window) < 3:
+            return
+        # well into the lap (the map's count and our own may see the line a metre apart)
+        assert self.raceline is not None
+        if self._lap_m < 0.5 * self.raceline.length_m:
+            return
+        c = self.counter
+        along = (window[:, 0] - c.lx) * c.hx + (window[:, 1] - c.ly) * c.hy
+        lat = -(window[:, 0] - c.lx) * c.hy + (window[:, 1] - c.ly) * c.hx
+        k = np.flatnonzero((along[:-1] < 0.0) & (along[1:] >= 0.0) & (np.abs(lat[1:]) <= c.half_width_m))
+        k = k[k + 1 > i_car]
+        if len(k) == 0:
+            return
+        s = arc_length(window)
+        j = int(k[0]) + 1
+        target_s = s[j] + float(self.mp.stop_after_finish_m or 12.0)
+        if target_s > s[-1] - 1.0:
+            return
+        self.stop_xy = np.array([np.interp(target_s, s, window[:, 0]), np.interp(target_s, s, window[:, 1])])
+        self.stop_reason = f"{target} laps done"
 
     def _race_window(self, inp: MissionInput) -> _Plan:
         line = self.raceline
@@ -1045,8 +1079,11 @@ class TrackdriveMission(AutocrossMission):
         self._race_idx = i
         ds = line.length_m / n
         back = int(round(4.0 / ds))
-        ahead = int(round(self.pp.horizon_m * 1.5 / ds))
+        # never more than one loop (less 10 m): on a short loop a longer window passes the car twice, and
+        # the car's (or the stop point's) projection could land on the wrong pass
+        ahead = min(int(round(self.pp.horizon_m * 1.5 / ds)), n - back - int(round(10.0 / ds)))
         idx = (i + np.arange(-back, ahead)) % n
+        self._pre_stop(inp, xy[idx], back)
         return _Plan(
             xy[idx],
             line.curvature[idx],

@@ -173,7 +173,15 @@ class MissionParams(Params):
 
     laps: int | None = param(None, 0, 100, "", "laps to drive (0: no laps; None: trackdrive 10, autocross 1)")
     max_speed_mps: float | None = param(None, 0.5, 30.0, "m/s", "speed cap of the mission", tunable=True)
-    controller: Literal["pure_pursuit", "mpc"] = "pure_pursuit"
+    controller: Literal["pure_pursuit", "mpc", "mpc_raceline"] = Field(
+        "pure_pursuit",
+        description=(
+            "steering controller: pure pursuit, the LTV MPC on every path, or 'mpc_raceline': the MPC on the "
+            "closed raceline and pure pursuit on the local paths of exploration and stopping (the MPC's linear "
+            "model follows a smooth known line best; pure pursuit's steady-turn geometry copes better with a "
+            "path replanned at 10 Hz through tight hairpins)"
+        ),
+    )
     torque_split: Literal["fixed", "load"] | None = Field(
         None,
         description=(

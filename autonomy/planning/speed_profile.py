@@ -87,6 +87,89 @@ def traction_limits(
 
 
 @dataclass(frozen=True, slots=True)
+class AxleTable:
+    """Per-axle combined-slip limits of the total drive and brake force on a (speed, lateral acceleration) grid.
+
+    Each entry is :func:`autonomy.control.grip.axle_force_limits` at that speed and lateral acceleration: both
+    axles inside their friction circles with the lateral force of the yaw balance, the load transfer of the
+    force itself and the axle split. The controller caps its force with the same function, so a profile
+    built on this table asks for nothing the controller would refuse (the whole-car friction circle alone
+    lets the profile brake into a turn harder than the lightly loaded rear can take).
+
+    Attributes:
+        v_step_mps, ay_step_mps2: grid steps; nv, na: grid sizes (speed 0 .. (nv - 1) v_step, lateral
+            acceleration 0 .. (na - 1) ay_step; beyond the last lateral row both limits are 0).
+        drive_n, brake_n: flattened ``nv x na`` forces [N], row-major in speed.
+    """
+
+    v_step_mps: float
+    ay_step_mps2: float
+    nv: int
+    na: int
+    drive_n: list[float]
+    brake_n: list[float]
+
+    def lookup(self, values: list[float], v: float, ay: float) -> float:
+        """Bilinear interpolation of ``values`` (``drive_n`` or ``brake_n``) at speed ``v`` and ``|ay|``."""
+        return _table_lookup(values, self.v_step_mps, self.ay_step_mps2, self.nv, self.na, v, abs(ay))
+
+
+def _table_lookup(values: list[float], dv: float, da: float, nv: int, na: int, v: float, ay: float) -> float:
+    x = v / dv
+    if x < 0.0:
+        x = 0.0
+    i = int(x)
+    if i >= nv - 1:
+        i, fx = nv - 2, 1.0
+    else:
+        fx = x - i
+    y = ay / da
+    j = int(y)
+    if j >= na - 1:
+        return 0.0
+    fy = y - j
+    r0 = i * na + j
+    r1 = r0 + na
+    a = values[r0] + fy * (values[r0 + 1] - values[r0])
+    b = values[r1] + fy * (values[r1 + 1] - values[r1])
+    return a + fx * (b - a)
+
+
+_AXLE_TABLES: dict[tuple[Any, ...], AxleTable] = {}
+
+
+def axle_table(vehicle: VehicleParams, grip_scale: float = 1.0, split: str = "load") -> AxleTable:
+    """The :class:`AxleTable` of ``vehicle`` at ``grip_scale`` of its friction (cached per car and split).
+
+    The grid reaches the car's top speed in 0.5 m/s steps and the largest lateral acceleration its tyres can
+    carry (with downforce at top speed) in 0.25 m/s^2 steps.
+    """
+    from autonomy.control.grip import axle_force_limits
+
+    key = (vehicle.model_dump_json(), grip_scale, split)
+    hit = _AXLE_TABLES.get(key)
+    if hit is not None:
+        return hit
+    dv, da = 0.5, 0.25
+    v_top = float(vehicle.max_speed_mps)
+    nv = int(math.ceil(v_top / dv)) + 2
+    ay_top = grip_scale * vehicle.tyre.mu * (G + vehicle.downforce_n(v_top + dv) / vehicle.mass_kg)
+    na = int(math.ceil(ay_top / da)) + 2
+    drive: list[float] = []
+    brake: list[float] = []
+    for i in range(nv):
+        for j in range(na):
+            d, b = axle_force_limits(vehicle, i * dv, j * da, grip_scale, split)  # type: ignore[arg-type]
+            drive.append(float(d))
+            brake.append(float(b))
+    table = AxleTable(dv, da, nv, na, drive, brake)
+    if len(_AXLE_TABLES) > 32:
+        _AXLE_TABLES.clear()
+    _AXLE_TABLES[key] = table
+    return table
+
+
+@dataclass(frozen=True, slots=True)
 class SpeedLimits:
     """Limits of a speed profile.
 
@@ -98,6 +181,7 @@ class SpeedLimits:
             budgets (inf for the physical limit only).
         drive_traction, brake_traction: the axles' longitudinal limit (drive split, brake balance, load
             transfer) as a multiple of the wheel load ``m g + downforce``.
+        axles: per-axle combined-slip limits (None: the whole car's friction circle only).
     """
 
     mu: float
@@ -114,6 +198,7 @@ class SpeedLimits:
     a_accel_max_mps2: float = math.inf
     drive_traction: float = math.inf
     brake_traction: float = math.inf
+    axles: AxleTable | None = None
 
     @staticmethod
     def from_vehicle(
@@ -125,12 +210,14 @@ class SpeedLimits:
         a_accel_max_mps2: float = math.inf,
         axle_limits: bool = False,
         split: str = "load",
+        combined: bool = False,
     ) -> SpeedLimits:
         """Limits of ``vehicle`` at ``grip_scale`` times its tyre friction, with optional budgets.
 
         ``axle_limits`` adds the axles' longitudinal limits (``split``: the controller's axle split, see
         :func:`traction_limits`; load transfer) to the friction circle: what the car can follow; without, the
-        classic QSS limit.
+        classic QSS limit. ``combined`` (with ``axle_limits``) also keeps each axle inside its own friction
+        circle while it corners (:class:`AxleTable`): the controller's caps.
         """
         w0 = vehicle.mass_kg * G
         drive_n, brake_n = (
@@ -151,6 +238,7 @@ class SpeedLimits:
             a_accel_max_mps2=a_accel_max_mps2,
             drive_traction=drive_n / w0,
             brake_traction=brake_n / w0,
+            axles=axle_table(vehicle, grip_scale, split) if axle_limits and combined else None,
         )
 
     def grip_n(self, v: float) -> float:
@@ -180,6 +268,8 @@ class SpeedLimits:
         fx_grip = math.sqrt(max(fmax * fmax - fy * fy, 0.0))
         load = m * G + 0.5 * self.rho_kgpm3 * self.cla_m2 * v * v
         fx = min(fx_grip, self.drive_force_n, self.power_w / max(v, 0.1), self.drive_traction * load)
+        if self.axles is not None:
+            fx = min(fx, self.axles.lookup(self.axles.drive_n, v, v * v * kappa))
         a = (fx - self.resistance_n(v)) / m
         return min(a, self.a_accel_max_mps2)
 
@@ -190,7 +280,10 @@ class SpeedLimits:
         fmax = self.grip_n(v)
         fx_grip = math.sqrt(max(fmax * fmax - fy * fy, 0.0))
         load = m * G + 0.5 * self.rho_kgpm3 * self.cla_m2 * v * v
-        d = (min(fx_grip, self.brake_traction * load) + self.resistance_n(v)) / m
+        fx = min(fx_grip, self.brake_traction * load)
+        if self.axles is not None:
+            fx = min(fx, self.axles.lookup(self.axles.brake_n, v, v * v * kappa))
+        d = (fx + self.resistance_n(v)) / m
         return min(d, self.a_brake_max_mps2)
 
 
@@ -264,6 +357,7 @@ def _forward(
     """
     m, mu, mg, kd, cd, crr, f_drive, power, a_max = _constants(lim)
     trac = lim.drive_traction
+    tab = lim.axles
     sqrt = math.sqrt
     n = len(vl)
     out = list(vl)
@@ -282,6 +376,10 @@ def _forward(
             ft = trac * (mg + kd * v_sq)
             if fx > ft:
                 fx = ft
+            if tab is not None:
+                ft = _table_lookup(tab.drive_n, tab.v_step_mps, tab.ay_step_mps2, tab.nv, tab.na, v, fy / m)
+                if fx > ft:
+                    fx = ft
             fp = power / (v if v > 0.1 else 0.1)
             if fx > fp:
                 fx = fp
@@ -308,6 +406,7 @@ def _backward(
     m, mu, mg, kd, cd, crr, _f, _p, _a = _constants(lim)
     b_max = lim.a_brake_max_mps2
     trac = lim.brake_traction
+    tab = lim.axles
     sqrt = math.sqrt
 
     def decel(v: float, kap: float) -> float:
@@ -319,6 +418,10 @@ def _backward(
         fx = sqrt(g2) if g2 > 0.0 else 0.0
         if fx > trac * load:
             fx = trac * load
+        if tab is not None:
+            ft = _table_lookup(tab.brake_n, tab.v_step_mps, tab.ay_step_mps2, tab.nv, tab.na, v, v_sq * kap)
+            if fx > ft:
+                fx = ft
         d = (fx + cd * v_sq + crr * load) / m
         return d if d < b_max else b_max
 

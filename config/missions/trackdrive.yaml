@@ -1,2 +1,3 @@
 # Trackdrive: 10 laps, the raceline once the map is closed.
-controller: mpc
+# The MPC steers on the raceline, pure pursuit on the exploration lap (see MissionParams.controller).
+controller: mpc_raceline

@@ -78,6 +78,48 @@ def test_driving_tracks_and_accelerates(controller: str):
         assert node.follower.mpc is not None and node.follower.mpc_failures == 0
 
 
+@pytest.mark.parametrize("kind", ["centerline", "raceline"])
+def test_mpc_raceline_steers_with_the_mpc_only_on_the_raceline(kind: str, monkeypatch):
+    """``controller: mpc_raceline`` (trackdrive): the MPC on the closed raceline, pure pursuit on the local
+    paths of the exploration lap; the target speed is read ``raceline_speed_preview_s`` ahead on the raceline."""
+    from autonomy.control import mpc as mpc_module
+
+    rt, node = make("mpc_raceline")
+    calls = []
+    orig = mpc_module.LateralMpc.solve
+    monkeypatch.setattr(mpc_module.LateralMpc, "solve", lambda self, *a: calls.append(1) or orig(self, *a))
+    for k in range(10):
+        t = 0.02 * k
+        publish(rt, t, ASState.DRIVING, y=1.0, v=3.0, kind=kind)
+        node.step(t)
+    cmd = rt.bus.latest(topics.CMD)
+    assert cmd.torque_nm > 0.0 and cmd.steer_rad < 0.0
+    assert node.follower.mpc is not None
+    assert (len(calls) > 0) == (kind == "raceline")
+
+
+def test_raceline_speed_preview_reads_its_own_distance_ahead():
+    """A speed step 3 m ahead of the car at 10 m/s: a 0.3 s preview (3.5 m) sees it, a 0.1 s one (1.5 m) not."""
+    from autonomy.planning.params import MissionParams as MP
+
+    def target(kind: str, preview: float) -> float:
+        params = ControlParams(raceline_speed_preview_s=preview)
+        rt = Runtime(SimClock())
+        node = ControlNode(params, MP(), VP)
+        rt.add(node)
+        xy = np.column_stack([np.arange(-2.0, 40.0, 0.5), np.zeros(84)])
+        speed = np.where(xy[:, 0] < 3.0, 10.0, 5.0)
+        rt.bus.publish(topics.POSE, msgs.VehicleState(0.0, 0.0, 0.0, 0.0, 10.0))
+        rt.bus.publish(topics.PATH, msgs.Path(0.0, xy, np.zeros(84), speed, kind=kind))
+        rt.bus.publish(topics.AS_STATUS, msgs.ASStatus(0.0, ASState.DRIVING, None, EBSState.ARMED))
+        node.step(0.0)
+        return rt.bus.latest(topics.CMD).target_speed_mps
+
+    assert target("raceline", 0.1) == pytest.approx(10.0)
+    assert target("raceline", 0.3) == pytest.approx(5.0)
+    assert target("centerline", 0.1) == pytest.approx(5.0)  # local paths keep speed_preview_s (0.3 s)
+
+
 def test_steering_rate_is_limited():
     rt, node = make()
     steers = []

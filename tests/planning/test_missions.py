@@ -172,6 +172,28 @@ def test_trackdrive_switches_to_the_raceline_and_counts_laps():
 
 
 @needs_tracks
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["pacsim/FSG21.yaml", "eufs_sim/Hairpin_02_03_2023.csv"])
+def test_trackdrive_brakes_for_the_stop_zone_on_the_last_lap(name: str):
+    """Without a speed cap the raceline crosses the finish line far faster than the car stops in 30 m: the
+    stop point is fixed while the line is still ahead, and the car stops inside the zone. Hairpin's loop is
+    shorter than the raceline window (which must not pass the car twice)."""
+    tr = load(name)
+    mp = MissionParams(laps=3, max_speed_mps=30.0)
+    logic, car, out, t = drive(Mission.TRACKDRIVE, tr, mp, 200.0)
+    assert out.finished and out.laps == 3
+    line = LapCounter(tr.start_xy[0], tr.start_xy[1], tr.start_yaw, 6.0, 6.0, 40.0)
+    assert 0.0 < line.along(car.x, car.y) < 30.0
+    # and at the last crossing the car was already braking for the stop point, 12 m beyond the line
+    along = np.array([line.along(x, y) for x, y, *_ in car.log])
+    v = np.array([v for *_, v, _ in car.log])
+    last = int(np.flatnonzero((along[:-1] < 0.0) & (along[1:] >= 0.0))[-1]) + 1
+    assert v[last] ** 2 <= 2.0 * 1.5 * PlanningParams().decel_mps2 * 13.0 + 1e-6
+    if name.startswith("pacsim"):
+        assert max(v) > 21.0  # past the old 20 m/s mission cap on the straights
+
+
+@needs_tracks
 def test_acceleration_run():
     tr = load("fssim/acceleration.yaml")
     logic, car, out, t = drive(Mission.ACCELERATION, tr, MissionParams(), 30.0)

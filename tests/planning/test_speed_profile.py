@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -192,3 +193,42 @@ def test_acceleration_reference_counts_the_run_up_to_the_start_line():
     bare = qss_lap_time(SimpleNamespace(kind="acceleration"), vp)
     assert bare == pytest.approx(qss_lap_time(layout(0.0), vp), rel=1e-3)
     assert qss_lap_time(layout(2.0), vp) < bare - 0.1
+
+
+@pytest.mark.parametrize("split", ["fixed", "load"])
+def test_combined_axle_limits_ask_no_axle_for_more_than_the_controller_gives(split: str) -> None:
+    """A closed raceline planned with ``combined=True`` brakes into and drives out of each turn within the
+    force the controller's per-axle caps allow at that speed and lateral acceleration (the whole-car circle
+    alone asks the lightly loaded rear for more while braking into a turn), and it is slower than the circle."""
+    from autonomy.control.grip import axle_force_limits
+    from autonomy.planning.geometry import arc_length, discrete_curvature
+    from autonomy.planning.raceline import min_curvature_raceline
+    from autonomy.planning.speed_profile import axle_table
+    from autonomy.sim.track import load_track
+
+    tracks = Path(__file__).resolve().parents[3] / "shared" / "tracks"
+    if not tracks.is_dir():
+        pytest.skip("shared/tracks not found")
+    tr = load_track(tracks / "pacsim" / "FSG21.yaml")
+    line = min_curvature_raceline(np.asarray(tr.left), np.asarray(tr.right), VP, RacelineParams())
+    s = arc_length(line.xy, closed=True)
+    kappa = discrete_curvature(line.xy, closed=True)
+    grip = 0.85
+    kw = {"axle_limits": True, "split": split, "grip_scale": grip}
+    v_comb = speed_profile(s, kappa, SpeedLimits.from_vehicle(VP, combined=True, **kw), closed=True)
+    v_circ = speed_profile(s, kappa, SpeedLimits.from_vehicle(VP, **kw), closed=True)
+    assert lap_time_s(s, v_circ) < lap_time_s(s, v_comb) < 1.1 * lap_time_s(s, v_circ)
+    lim = SpeedLimits.from_vehicle(VP, combined=True, **kw)
+    ss = s[: len(kappa) + 1]
+    vv = np.append(v_comb, v_comb[0])
+    fx, _, _, _ = segment_forces(ss, np.append(kappa, kappa[0]), vv, lim)
+    worst = 0.0
+    for i in range(len(kappa)):
+        v0 = float(vv[i])
+        drive, brake = axle_force_limits(VP, v0, v0 * v0 * abs(kappa[i]), grip, split)
+        cap = drive if fx[i] >= 0.0 else brake
+        worst = max(worst, abs(fx[i]) - cap)
+    # within the table's interpolation (0.5 m/s x 0.25 m/s^2 grid) of the controller's own caps
+    assert worst < 60.0
+    tab = axle_table(VP, grip, split)
+    assert axle_table(VP, grip, split) is tab  # cached per car, grip and split
