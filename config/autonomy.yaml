@@ -15,9 +15,9 @@ perception:
   sync_wait_s: 0.03
   warn_interval_s: 5.0
 planning:
-  max_speed_mps: 11.0
-  lateral_accel_mps2: 9.0
-  decel_mps2: 8.0
+  max_speed_mps: 15.0
+  lateral_accel_mps2: 10.5
+  decel_mps2: 12.0
   rate_hz: 10.0
   horizon_m: 40.0
   crop_radius_m: 35.0

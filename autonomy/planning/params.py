@@ -123,9 +123,9 @@ class MemoryParams(Params):
 
 
 class PlanningParams(Params):
-    max_speed_mps: float = param(11.0, 0.5, 30.0, "m/s", "speed cap while the map is unknown", tunable=True)
-    lateral_accel_mps2: float = param(9.0, 1.0, 20.0, "m/s^2", "lateral acceleration budget", tunable=True)
-    decel_mps2: float = param(8.0, 1.0, 20.0, "m/s^2", "braking budget", tunable=True)
+    max_speed_mps: float = param(15.0, 0.5, 30.0, "m/s", "speed cap while the map is unknown", tunable=True)
+    lateral_accel_mps2: float = param(10.5, 1.0, 20.0, "m/s^2", "lateral acceleration budget", tunable=True)
+    decel_mps2: float = param(12.0, 1.0, 20.0, "m/s^2", "braking budget", tunable=True)
     rate_hz: float = param(10.0, 1.0, 50.0, "Hz")
     horizon_m: float = param(40.0, 5.0, 200.0, "m", "length of the planned path ahead of the car")
     crop_radius_m: float = param(35.0, 5.0, 200.0, "m", "cones farther than this from the car are ignored")
@@ -154,7 +154,8 @@ _RULE_DEFAULTS: dict[Mission, dict[str, float | int | str]] = {
         "torque_split": "load",
     },
     Mission.SKIDPAD: {"laps": 4, "start_line_m": 15.0, "stop_after_finish_m": 12.0, "max_speed_mps": 12.0},
-    Mission.AUTOCROSS: {"laps": 1, "start_line_m": 6.0, "stop_after_finish_m": 12.0, "max_speed_mps": 12.0},
+    # autocross: no speed rule; the map is never known, so planning.max_speed_mps caps it
+    Mission.AUTOCROSS: {"laps": 1, "start_line_m": 6.0, "stop_after_finish_m": 12.0, "max_speed_mps": 30.0},
     Mission.TRACKDRIVE: {"laps": 10, "start_line_m": 6.0, "stop_after_finish_m": 12.0, "max_speed_mps": 20.0},
     Mission.EBS_TEST: {
         "laps": 0,
