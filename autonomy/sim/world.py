@@ -73,6 +73,7 @@ class FaultRecord:
     outcome: str = "ignored"
     stop_xy: tuple[float, float] | None = None
     start_xy: tuple[float, float] | None = None
+    speed_mps: float | None = None  # the car's speed when the fault hit
 
     def as_dict(self) -> dict[str, Any]:
         dist = None
@@ -84,6 +85,7 @@ class FaultRecord:
             "reaction_ms": None if self.reaction_s is None else round(self.reaction_s * 1e3, 2),
             "outcome": self.outcome,
             "stop_distance_m": dist,
+            "speed_mps": None if self.speed_mps is None else round(self.speed_mps, 3),
         }
 
 
@@ -332,6 +334,7 @@ class SimWorld(Node):
                 continue
             self._active_faults.add(kind)
             rec.start_xy = (self.car.x, self.car.y)
+            rec.speed_mps = float(self.car.speed)
             log.warning("fault injected: %s at t=%.3f", kind, t)
             self.bus.publish(topics.FAULT, msgs.Fault(t, kind))
             if kind == "can_silence":

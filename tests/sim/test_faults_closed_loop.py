@@ -39,9 +39,13 @@ def test_fault_ends_in_emergency_and_the_car_stops(kind: str) -> None:
     (fault,) = s["faults"]
     assert fault["outcome"] == "emergency", s
     assert fault["reaction_ms"] <= MAX_REACTION_S[kind] * 1e3
-    # from where the fault hit: the way driven until the reaction plus the braking distance
+    # from where the fault hit: the way driven until the reaction (the car may still accelerate, at most to the
+    # speed cap) plus the EBS's reaction and its braking distance at >= 10 m/s^2, and 1 m of slack
     assert fault["stop_distance_m"] is not None
-    assert fault["stop_distance_m"] < 4.0 + 10.0 * fault["reaction_ms"] * 1e-3
+    v_cap = load_settings().planning.max_speed_mps
+    assert 0.0 < fault["speed_mps"] <= v_cap + 0.5
+    bound = v_cap * (fault["reaction_ms"] * 1e-3 + 0.2) + v_cap**2 / (2.0 * 10.0) + 1.0
+    assert fault["stop_distance_m"] < bound
     assert s["status"] == "emergency" and s["as_transitions"][-1][1] == "emergency"
     assert s["cones_hit"] == 0 and s["off_course"] == 0
 
