@@ -158,7 +158,7 @@ class Settings:
         errors: list[str] = []
         for path, value in changes.items():
             parts = path.split(".")
-            node = data
+            node: dict[str, Any] | None = data
             for part in parts[:-1]:
                 if not isinstance(node, dict) or part not in node:
                     node = None

@@ -31,6 +31,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -153,9 +154,13 @@ class LapCounter:
         self._since = 0.0
         self._last_xy: tuple[float, float] | None = None
 
-    def along(self, x: float, y: float) -> float:
-        """Signed distance of (x, y) past the line [m]."""
+    def along(self, x: Any, y: Any) -> Any:
+        """Signed distance of (x, y) past the line [m] (scalars or arrays)."""
         return (x - self.lx) * self.hx + (y - self.ly) * self.hy
+
+    def lateral(self, x: Any, y: Any) -> Any:
+        """Signed offset of (x, y) along the line from its middle [m] (scalars or arrays)."""
+        return -(x - self.lx) * self.hy + (y - self.ly) * self.hx
 
     def update(self, x: float, y: float) -> bool:
         """Advance with the car at (x, y); true when this step completed a lap."""
@@ -163,7 +168,7 @@ class LapCounter:
             self._since += math.hypot(x - self._last_xy[0], y - self._last_xy[1])
         self._last_xy = (x, y)
         a = self.along(x, y)
-        lat = -(x - self.lx) * self.hy + (y - self.ly) * self.hx
+        lat = self.lateral(x, y)
         crossed = self._prev is not None and self._prev < 0.0 <= a and abs(lat) <= self.half_width_m
         self._prev = a
         if not crossed:
@@ -1049,8 +1054,8 @@ class TrackdriveMission(AutocrossMission):
         if self._lap_m < 0.5 * self.raceline.length_m:
             return
         c = self.counter
-        along = (window[:, 0] - c.lx) * c.hx + (window[:, 1] - c.ly) * c.hy
-        lat = -(window[:, 0] - c.lx) * c.hy + (window[:, 1] - c.ly) * c.hx
+        along = c.along(window[:, 0], window[:, 1])
+        lat = c.lateral(window[:, 0], window[:, 1])
         k = np.flatnonzero((along[:-1] < 0.0) & (along[1:] >= 0.0) & (np.abs(lat[1:]) <= c.half_width_m))
         k = k[k + 1 > i_car]
         if len(k) == 0:

@@ -175,7 +175,7 @@ class MissionParams(Params):
     laps: int | None = param(None, 0, 100, "", "laps to drive (0: no laps; None: trackdrive 10, autocross 1)")
     max_speed_mps: float | None = param(None, 0.5, 30.0, "m/s", "speed cap of the mission", tunable=True)
     controller: Literal["pure_pursuit", "mpc", "mpc_raceline"] = Field(
-        "pure_pursuit",
+        default="pure_pursuit",
         description=(
             "steering controller: pure pursuit, the LTV MPC on every path, or 'mpc_raceline': the MPC on the "
             "closed raceline and pure pursuit on the local paths of exploration and stopping (the MPC's linear "
@@ -184,7 +184,7 @@ class MissionParams(Params):
         ),
     )
     torque_split: Literal["fixed", "load"] | None = Field(
-        None,
+        default=None,
         description=(
             "axle split of drive torque and brake force: 'load' by the axles' estimated grip (both at the same "
             "utilisation, separate ADS-DV axle requests), 'fixed' the car's rear_drive_fraction and "
