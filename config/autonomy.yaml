@@ -43,7 +43,8 @@ control:
   pose_max_age_s: 0.1
   stale_brake: 0.6
   speed_preview_s: 0.3
-  raceline_speed_preview_s: 0.3
+  raceline_speed_preview_s: 0.15
+  raceline_lateral_preview_s: 0.1
 safety:
   period_s: 0.01
   standstill_mps: 0.1

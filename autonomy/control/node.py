@@ -86,7 +86,9 @@ class PathFollower:
         if len(kappa) != len(s) or len(s) < 2:
             return ay
         i0 = max(int(np.searchsorted(s, s_car)) - 1, 0)
-        i1 = max(int(np.searchsorted(s, s_car + v * self.params.lateral_preview_s)) + 1, i0 + 1)
+        p = self.params
+        preview = p.raceline_lateral_preview_s if path.kind == "raceline" else p.lateral_preview_s
+        i1 = max(int(np.searchsorted(s, s_car + v * preview)) + 1, i0 + 1)
         return max(ay, float(np.max(speed[i0:i1] ** 2 * np.abs(kappa[i0:i1]))))
 
     def rate_limited(self, steer: float, dt: float) -> float:

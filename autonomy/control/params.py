@@ -58,12 +58,12 @@ class ControlParams(Params):
     stale_brake: float = param(0.6, 0.0, 1.0, "", "brake request when the path or pose is stale or invalid")
     speed_preview_s: float = param(0.3, 0.0, 2.0, "s", "the target speed is read this far ahead of the car")
     raceline_speed_preview_s: float = param(
-        0.3,
+        0.15,
         0.0,
         2.0,
         "s",
-        "the same on the closed raceline (its profile keeps each axle in its friction circle); 0.15 s gains "
-        "about 2 % of lap time on most layouts but brushes cones in the hairpins of the smallest ones",
+        "the same on the closed raceline (its profile keeps each axle in its friction circle, as the PID's caps "
+        "do): about the actuators' and the pitch's lags",
         tunable=True,
     )
     lateral_preview_s: float = param(
@@ -72,6 +72,15 @@ class ControlParams(Params):
         2.0,
         "s",
         "drive and brake leave the tyres the path's lateral force this far ahead",
+        tunable=True,
+    )
+    raceline_lateral_preview_s: float = param(
+        0.1,
+        0.0,
+        2.0,
+        "s",
+        "the same on the closed raceline: its speed profile already brakes within each axle's friction "
+        "circle, and a longer preview takes brake force the profile counts on (the car runs into turns fast)",
         tunable=True,
     )
     front_max_utilisation: float = param(

@@ -36,7 +36,15 @@ from typing import Any
 import numpy as np
 
 from autonomy.msgs import ASState, ConeColor, Mission
-from autonomy.planning.geometry import arc_length, point_distances, project, signed_offsets, smooth
+from autonomy.planning.geometry import (
+    arc_length,
+    discrete_curvature,
+    normals,
+    point_distances,
+    project,
+    signed_offsets,
+    smooth,
+)
 from autonomy.planning.params import MissionParams, PlanningParams
 from autonomy.planning.path import PlannedPath, plan_path
 from autonomy.planning.raceline import (
@@ -575,7 +583,9 @@ def _arc(centre: np.ndarray, radius_m: float, a0: float, a1: float, ds_m: float)
     return centre[None, :] + radius_m * np.column_stack([np.cos(a), np.sin(a)])
 
 
-def skidpad_line_radius(mp: MissionParams, vehicle: VehicleParams, inner_radius_m: float | None = None) -> float:
+def skidpad_line_radius(
+    mp: MissionParams, vehicle: VehicleParams, inner_radius_m: float | None = None
+) -> float:
     """Radius of the driven circles: the inner cone ring plus half the car, the cone and the clearance.
 
     Args:
@@ -667,7 +677,9 @@ def skidpad_layout_path(
     x_end = float(exit_cl[-1, 0])
     exit_len = max(stop_after + 15.0 - x_end, 2.0 * ds_m)
     n_x = max(2, int(math.ceil(exit_len / fine)) + 1)
-    pieces.append((np.column_stack([np.linspace(x_end, x_end + exit_len, n_x), np.zeros(n_x)]), np.zeros(n_x)))
+    pieces.append(
+        (np.column_stack([np.linspace(x_end, x_end + exit_len, n_x), np.zeros(n_x)]), np.zeros(n_x))
+    )
     dense = np.vstack([p for p, _ in pieces])
     dense_k = np.concatenate([k for _, k in pieces])
     s_d = arc_length(dense)
@@ -974,6 +986,7 @@ class TrackdriveMission(AutocrossMission):
         self.raceline_failed = False
         self._race_idx: int | None = None
         self._lap_m = 0.0  # [m] driven since the last lap was counted
+        self._join: tuple[int, np.ndarray] | None = None  # (first raceline index, lateral offsets from it)
         # the raceline's per-axle limits (tens of milliseconds to tabulate): now, not in the cycle that builds it
         axle_table(self.vp, self.pp.raceline.grip_scale, self.mp.torque_split or "fixed")
 
@@ -1041,6 +1054,7 @@ class TrackdriveMission(AutocrossMission):
         self.race_v = speed_profile(line.s, line.curvature, limits, closed=True)
         self.raceline = line
         self.race_left, self.race_right = left, right
+        self._join = _join_offsets(line, inp, max(15.0, self.pp.raceline.join_s * max(inp.v_mps, 0.0)))
 
     def _pre_stop(self, inp: MissionInput, window: np.ndarray, i_car: int) -> None:
         """On the last lap, fix the stop point ``stop_after_finish_m`` past the finish line as soon as it lies
@@ -1088,10 +1102,13 @@ class TrackdriveMission(AutocrossMission):
         # the car's (or the stop point's) projection could land on the wrong pass
         ahead = min(int(round(self.pp.horizon_m * 1.5 / ds)), n - back - int(round(10.0 / ds)))
         idx = (i + np.arange(-back, ahead)) % n
-        self._pre_stop(inp, xy[idx], back)
+        window, kappa = xy[idx], line.curvature[idx]
+        if self._join is not None:
+            window, kappa = self._joined(idx, back)
+        self._pre_stop(inp, window, back)
         return _Plan(
-            xy[idx],
-            line.curvature[idx],
+            window,
+            kappa,
             self.race_left,
             self.race_right,
             kind="raceline",
@@ -1100,6 +1117,50 @@ class TrackdriveMission(AutocrossMission):
             v_ref=self.race_v[idx],
             budgets=False,
         )
+
+    def _joined(self, idx: np.ndarray, back: int) -> tuple[np.ndarray, np.ndarray]:
+        """The window ``idx`` of the raceline (the car at ``idx[back]``) with the join's offsets applied, and
+        its curvature; the join ends once the car is past it."""
+        assert self._join is not None and self.raceline is not None
+        line = self.raceline
+        n = len(line.xy)
+        i0, offsets = self._join
+        m = len(offsets)
+        # stations from the join's start, counted along the window (which never wraps a whole loop)
+        r_car = (int(idx[back]) - i0 + n // 2) % n - n // 2
+        if r_car >= m:
+            self._join = None
+            return line.xy[idx], line.curvature[idx]
+        r = r_car + np.arange(len(idx)) - back
+        ds = line.length_m / n
+        slope = (offsets[1] - offsets[0]) / ds
+        # before the join's start: the line through the car's pose; after its end: the raceline
+        off = np.where(r < 0, offsets[0] + slope * r * ds, offsets[np.clip(r, 0, m - 1)])
+        off[r >= m] = 0.0
+        window = line.xy[idx] + normals(line.xy, closed=True)[idx] * off[:, None]
+        return window, discrete_curvature(window)
+
+
+def _join_offsets(line: Raceline, inp: MissionInput, length_m: float) -> tuple[int, np.ndarray] | None:
+    """Where the car meets a new raceline: the first index at the car and the lateral offsets from the line
+    (left +) of a cubic that starts at the car's position and heading and ends on the line, tangent to it,
+    ``length_m`` on; None when the car is on it already."""
+    xy = line.xy
+    n = len(xy)
+    i = int(np.argmin(np.hypot(*(xy - [inp.x, inp.y]).T)))
+    normal = normals(xy, closed=True)[i]
+    d0 = float(np.dot([inp.x - xy[i, 0], inp.y - xy[i, 1]], normal))
+    heading = math.atan2(-normal[0], normal[1])
+    slope = math.tan(max(-0.5, min(0.5, math.remainder(inp.yaw - heading, math.tau))))
+    ds = line.length_m / n
+    m = min(int(round(length_m / ds)), n // 3)
+    if m < 2 or (abs(d0) < 0.05 and abs(slope) < 0.02):
+        return None
+    u = np.arange(m) / m
+    length = m * ds
+    # Hermite: o(0) = d0, o'(0) = slope, o(L) = o'(L) = 0
+    h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
+    return i, d0 * h00 + slope * length * h10
 
 
 # --------------------------------------------------------------------------------------- EBS test
@@ -1120,12 +1181,16 @@ class EbsTestMission(AccelerationMission):
         p0, _h = self._frame()
         v = min(self.mp.ebs_target_speed_mps, float(self.mp.max_speed_mps or self.mp.ebs_target_speed_mps))
         xy = _straight(p0, self.axis_yaw, -3.0, self.mp.ebs_run_m + 20.0, self.pp.speed.ds_m)
-        return _Plan(xy, np.zeros(len(xy)), kind="mission", v_cap=v, v_end=0.0, stop_s=self.mp.ebs_run_m + 3.0)
+        return _Plan(
+            xy, np.zeros(len(xy)), kind="mission", v_cap=v, v_end=0.0, stop_s=self.mp.ebs_run_m + 3.0
+        )
 
     def _speed(self, inp: MissionInput, plan: _Plan) -> np.ndarray:
         """The base profile with the EBS test's acceleration budget."""
         pp = self.pp
-        self.pp = pp.model_copy(update={"speed": pp.speed.model_copy(update={"accel_mps2": self.mp.ebs_accel_mps2})})
+        self.pp = pp.model_copy(
+            update={"speed": pp.speed.model_copy(update={"accel_mps2": self.mp.ebs_accel_mps2})}
+        )
         try:
             return MissionLogic._speed(self, inp, plan)
         finally:

@@ -102,6 +102,22 @@ class RacelineParams(Params):
     grip_scale: float = param(
         0.85, 0.3, 1.0, "", "share of the tyre grip the raceline speed uses", tunable=True
     )
+    turn_share: float = param(
+        0.85,
+        0.3,
+        1.0,
+        "",
+        "the raceline's curvature stays within this share of the car's tightest turn (full steering), where "
+        "the track is wide enough: room for the steering to correct in hairpins",
+    )
+    join_s: float = param(
+        1.5,
+        0.0,
+        10.0,
+        "s",
+        "the first raceline window starts at the car's pose and merges into the line over this time at the "
+        "car's speed (at least 15 m): no steering step where the car meets the line",
+    )
 
 
 class SpeedParams(Params):

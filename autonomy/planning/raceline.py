@@ -10,6 +10,7 @@ line is re-sampled at equal spacing and becomes the next reference, until the sh
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -147,6 +148,7 @@ def min_curvature_raceline(
     vehicle: VehicleParams,
     params: RacelineParams | None = None,
     reference: np.ndarray | None = None,
+    limit_turn: bool = True,
 ) -> Raceline:
     """Minimum-curvature raceline inside a closed track.
 
@@ -155,6 +157,8 @@ def min_curvature_raceline(
         vehicle: the car (its width sets the margin).
         params: station spacing, margin and iterations.
         reference: (M, 2) closed centreline to start from (default: from the boundaries).
+        limit_turn: keep the curvature within ``params.turn_share`` of the car's tightest turn (False: the
+            pure minimum-curvature line, as the QSS limit lap uses).
 
     Returns:
         The :class:`Raceline`.
@@ -172,6 +176,9 @@ def min_curvature_raceline(
     if not (np.isfinite(left).all() and np.isfinite(right).all()):
         raise RacelineError("non-finite boundary points")
     margin = 0.5 * vehicle.width_m + p.margin_m
+    kappa_max = (
+        p.turn_share * math.tan(vehicle.max_steer_rad) / vehicle.wheelbase_m if limit_turn else math.inf
+    )
     ref0 = (
         reference_from_boundaries(left, right, p.ds_m)
         if reference is None
@@ -183,7 +190,7 @@ def min_curvature_raceline(
         lo, hi = shift_bounds(ref, nrm, left, right, margin)
         lo = np.maximum(lo, -p.max_step_m)
         hi = np.maximum(np.minimum(hi, p.max_step_m), lo)
-        alpha = _solve(ref, nrm, lo, hi)
+        alpha = _solve(ref, nrm, lo, hi, kappa_max)
         line = ref + nrm * alpha[:, None]
         ref = resample(line, p.ds_m, closed=True)
         if it > 0 and float(np.max(np.abs(alpha))) < 0.01:
@@ -200,6 +207,9 @@ def min_curvature_raceline(
         w_right=wr,
         margin_m=margin,
     )
+
+
+_SLACK_WEIGHT = 1e3  # cost of curvature beyond the car's tightest turn, relative to the curvature itself
 
 
 def _menger(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -234,8 +244,16 @@ def _curvature_jacobian(ref: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, s
     return k0, J
 
 
-def _solve(ref: np.ndarray, nrm: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Shifts ``alpha`` in ``[lo, hi]`` minimising the linearised ``sum kappa^2 ds`` of ``ref + alpha n``."""
+def _solve(
+    ref: np.ndarray, nrm: np.ndarray, lo: np.ndarray, hi: np.ndarray, kappa_max: float = math.inf
+) -> np.ndarray:
+    """Shifts ``alpha`` in ``[lo, hi]`` minimising the linearised ``sum kappa^2 ds`` of ``ref + alpha n``.
+
+    The linearised curvature is kept within ``kappa_max`` (the car's tightest turn with a margin) by a soft
+    constraint: slacks ``xi >= 0`` with ``|kappa| <= kappa_max + xi`` and a cost of ``_SLACK_WEIGHT`` times
+    ``sum xi^2 ds``, so a turn tighter than the car can take (below the rules' minimum radius) still gives
+    the widest line the track allows instead of no line.
+    """
     m = len(ref)
     ds = np.diff(arc_length(ref, closed=True))
     w = 0.5 * (ds + np.roll(ds, 1))
@@ -243,13 +261,27 @@ def _solve(ref: np.ndarray, nrm: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> 
     W = sp.diags(w)
     P = 2.0 * (J.T @ W @ J) + sp.identity(m) * 1e-6
     q = 2.0 * (J.T @ (w * k0))
+    eye = sp.identity(m, format="csc")
+    A: sp.spmatrix = eye
+    lower, upper = lo, hi
+    if math.isfinite(kappa_max):
+        P = sp.block_diag([P, sp.diags(2.0 * _SLACK_WEIGHT * w)], format="csc")
+        q = np.concatenate([q, np.zeros(m)])
+        zero = sp.csc_matrix((m, m))
+        A = sp.vstack(
+            [sp.hstack([eye, zero]), sp.hstack([J, -eye]), sp.hstack([J, eye]), sp.hstack([zero, eye])],
+            format="csc",
+        )
+        inf = np.full(m, np.inf)
+        lower = np.concatenate([lo, -inf, -kappa_max - k0, np.zeros(m)])
+        upper = np.concatenate([hi, kappa_max - k0, inf, inf])
     solver = osqp.OSQP()
     solver.setup(
         sp.triu(P, format="csc"),
         q,
-        sp.identity(m, format="csc"),
-        lo,
-        hi,
+        sp.csc_matrix(A),
+        lower,
+        upper,
         verbose=False,
         eps_abs=1e-7,
         eps_rel=1e-7,
@@ -260,4 +292,4 @@ def _solve(ref: np.ndarray, nrm: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> 
     # solved, solved inaccurately or out of iterations: the (clipped) iterate is a usable step
     if res.x is None or not np.all(np.isfinite(res.x)) or res.info.status_val not in (1, 2, 7):
         raise RacelineError(f"raceline QP failed: {res.info.status}")
-    return np.clip(np.asarray(res.x), lo, hi)
+    return np.clip(np.asarray(res.x)[:m], lo, hi)

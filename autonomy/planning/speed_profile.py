@@ -523,7 +523,11 @@ def qss_lap_time(track_or_boundaries: Any, vehicle: VehicleParams, ds_m: float =
     else:
         left, right = track_or_boundaries.left, track_or_boundaries.right
     line = min_curvature_raceline(
-        np.asarray(left, float), np.asarray(right, float), vehicle, RacelineParams(ds_m=ds_m)
+        np.asarray(left, float),
+        np.asarray(right, float),
+        vehicle,
+        RacelineParams(ds_m=ds_m),
+        limit_turn=False,
     )
     s = arc_length(line.xy, closed=True)
     kappa = discrete_curvature(line.xy, closed=True)

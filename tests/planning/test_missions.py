@@ -172,6 +172,46 @@ def test_trackdrive_switches_to_the_raceline_and_counts_laps():
 
 
 @needs_tracks
+@pytest.mark.parametrize("name", ["pacsim/FSG21.yaml", "eufs_sim/Hairpin_02_03_2023.csv"])
+def test_trackdrive_joins_the_raceline_from_the_cars_pose(name: str):
+    """Where the raceline takes over the car is on the exploration path, up to a metre off the line: the first
+    raceline window starts at the car's position and heading (no steering step at speed) and merges into the
+    line; once the car is past the join the window is the line itself (Hairpin: a loop barely longer than the
+    window)."""
+    tr = load(name)
+    logic = make_mission(Mission.TRACKDRIVE, MissionParams(laps=3), PlanningParams(), VP)
+    car = IdealFollower(tr.start_xy[0], tr.start_xy[1], tr.start_yaw)
+    t, first, later = 0.0, None, None
+    while t < 120.0 and later is None:
+        out = logic.update(
+            MissionInput(t, car.x, car.y, car.yaw, car.v, tr.cones_xy, tr.colors, as_state=ASState.DRIVING)
+        )
+        if out.kind == "raceline":
+            # a window of consecutive stations: no jumps in it
+            assert np.max(np.hypot(*np.diff(out.xy, axis=0).T)) < 1.5
+        if out.kind == "raceline" and first is None:
+            first = (out, car.x, car.y, car.yaw)
+            t_first = t
+        elif first is not None and t > t_first + 8.0:
+            later = out
+        car.move(out, 0.1)
+        t += 0.1
+    assert first is not None and later is not None
+    out, x, y, yaw = first
+    line = logic.raceline
+    _, _, _, off_line = project(line.xy, np.array([x, y]), closed=True)
+    assert abs(off_line) > 0.1  # the case this is about: the car is not on the line
+    i, frac, s_car, lat = project(out.xy, np.array([x, y]))
+    assert abs(lat) < 0.05
+    assert abs(math.remainder(headings(out.xy)[i] - yaw, math.tau)) < 0.03
+    # the merge bends the path no sharper than the line's own turns
+    assert np.max(np.abs(out.curvature)) < np.max(np.abs(line.curvature)) + 0.05
+    # far enough on, the window lies on the line
+    _, _, _, gap = project(line.xy, later.xy[len(later.xy) // 2], closed=True)
+    assert logic._join is None and abs(gap) < 1e-6
+
+
+@needs_tracks
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["pacsim/FSG21.yaml", "eufs_sim/Hairpin_02_03_2023.csv"])
 def test_trackdrive_brakes_for_the_stop_zone_on_the_last_lap(name: str):
