@@ -94,3 +94,25 @@ def test_real_track_raceline(name: str):
     clearance_ok(rl.xy, tr.left, tr.right, rl.margin_m, 0.1)
     assert rl.margin_m == pytest.approx(VP.width_m / 2 + p.margin_m)
     assert bending_energy(rl.xy) < 0.8 * bending_energy(tr.centerline)
+
+
+@pytest.mark.skipif(not TRACKS.is_dir(), reason="shared/tracks not found")
+@pytest.mark.parametrize("name", ["fssim/thin.yaml", "eufs_sim/Hairpin_02_03_2023.csv"])
+def test_raceline_turns_within_the_cars_steering(name: str):
+    """The pure minimum-curvature line of these hairpins needs (nearly) full steering or more, which leaves
+    the steering nothing to correct with; the raceline keeps within ``turn_share`` of the tightest turn where
+    the track is wide enough, and still inside the track."""
+    import math
+
+    from autonomy.sim.track import load_track
+
+    tr = load_track(TRACKS / name)
+    p = RacelineParams()
+    k_car = math.tan(VP.max_steer_rad) / VP.wheelbase_m
+    free = min_curvature_raceline(tr.left, tr.right, VP, p, limit_turn=False)
+    assert np.max(np.abs(free.curvature)) > 0.95 * k_car
+    rl = min_curvature_raceline(tr.left, tr.right, VP, p)
+    assert np.max(np.abs(rl.curvature)) <= p.turn_share * k_car * 1.02
+    clearance_ok(rl.xy, tr.left, tr.right, rl.margin_m, 0.1)
+    # the rest of the line is still the minimum-curvature one
+    assert bending_energy(rl.xy) < 1.1 * bending_energy(free.xy)
