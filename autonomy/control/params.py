@@ -56,7 +56,9 @@ class ControlParams(Params):
     path_max_age_s: float = param(0.5, 0.05, 5.0, "s", "older path: brake")
     pose_max_age_s: float = param(0.1, 0.01, 2.0, "s", "older pose (and odometry): brake")
     stale_brake: float = param(0.6, 0.0, 1.0, "", "brake request when the path or pose is stale or invalid")
-    speed_preview_s: float = param(0.3, 0.0, 2.0, "s", "the target speed is read this far ahead of the car")
+    speed_preview_s: float = param(
+        0.15, 0.0, 2.0, "s", "the target speed is read this far ahead of the car", tunable=True
+    )
     raceline_speed_preview_s: float = param(
         0.15,
         0.0,

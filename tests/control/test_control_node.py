@@ -103,7 +103,7 @@ def test_raceline_speed_preview_reads_its_own_distance_ahead():
     from autonomy.planning.params import MissionParams as MP
 
     def target(kind: str, preview: float) -> float:
-        params = ControlParams(raceline_speed_preview_s=preview)
+        params = ControlParams(raceline_speed_preview_s=preview, speed_preview_s=0.3)
         rt = Runtime(SimClock())
         node = ControlNode(params, MP(), VP)
         rt.add(node)
@@ -117,7 +117,7 @@ def test_raceline_speed_preview_reads_its_own_distance_ahead():
 
     assert target("raceline", 0.1) == pytest.approx(10.0)
     assert target("raceline", 0.3) == pytest.approx(5.0)
-    assert target("centerline", 0.1) == pytest.approx(5.0)  # local paths keep speed_preview_s (0.3 s)
+    assert target("centerline", 0.1) == pytest.approx(5.0)  # local paths keep speed_preview_s (here 0.3 s)
 
 
 def test_steering_rate_is_limited():
