@@ -30,6 +30,7 @@ import abc
 import logging
 import math
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -214,6 +215,10 @@ class MissionLogic(abc.ABC):
         self._last_xy: tuple[float, float] | None = None
         self._last_safe: _Plan | None = None
         self._t_drive0: float | None = None
+        # long computations (the raceline) run on a worker thread: set by a planning node on the wall clock,
+        # where a blocked event loop would starve control and the CAN heartbeat; lockstep runs stay in-line
+        # and deterministic
+        self.background_jobs = False
 
     # ----------------------------------------------------------------------------------- interface
     def update(self, inp: MissionInput) -> MissionOutput:
@@ -987,11 +992,20 @@ class TrackdriveMission(AutocrossMission):
         self._race_idx: int | None = None
         self._lap_m = 0.0  # [m] driven since the last lap was counted
         self._join: tuple[int, np.ndarray] | None = None  # (first raceline index, lateral offsets from it)
+        self._race_job: Future[_RaceResult] | None = None
         # the raceline's per-axle limits (tens of milliseconds to tabulate): now, not in the cycle that builds it
         axle_table(self.vp, self.pp.raceline.grip_scale, self.mp.torque_split or "fixed")
 
     def _plan(self, inp: MissionInput) -> _Plan | None:
-        can_build = self.raceline is None and not self.raceline_failed and self.lap_loop is not None
+        if self._race_job is not None and self._race_job.done():
+            job, self._race_job = self._race_job, None
+            self._take_raceline(inp, job.result)
+        can_build = (
+            self.raceline is None
+            and not self.raceline_failed
+            and self.lap_loop is not None
+            and self._race_job is None
+        )
         if can_build and self.mp.raceline and (inp.map_closed or inp.map_laps is None):
             self._build_raceline(inp)
         if self.raceline is not None:
@@ -1017,41 +1031,32 @@ class TrackdriveMission(AutocrossMission):
                 self.finished = True
 
     def _build_raceline(self, inp: MissionInput) -> None:
+        """Start the raceline on the closed map: in-line, or on the worker thread (``background_jobs``); the
+        car stays on the local planner until it is taken."""
         assert self.lap_loop is not None
-        loop = self.lap_loop
-        counter = self.counter
-        along = (loop[:, 0] - counter.lx) * counter.hx + (loop[:, 1] - counter.ly) * counter.hy
-        start = int(np.argmin(np.abs(along[: max(2, len(loop) // 4)])))
-        loop = loop[start:]
+        c = self.counter
+        args = (
+            self.lap_loop.copy(),
+            (c.lx, c.ly, c.hx, c.hy),
+            np.array(inp.cones_xy, float),
+            np.array(inp.colors),
+            self.vp,
+            self.pp,
+            self.mp,
+        )
+        if self.background_jobs:
+            self._race_job = _worker().submit(_make_raceline, *args)
+        else:
+            self._take_raceline(inp, lambda: _make_raceline(*args))
+
+    def _take_raceline(self, inp: MissionInput, result: Callable[[], _RaceResult]) -> None:
         try:
-            ref, _ = smooth(loop, 1.0, smoothing_m=0.3, closed=True)
-            left, right = ordered_boundaries(inp.cones_xy, inp.colors, ref)
-            if len(left) < 4 or len(right) < 4:
-                raise RacelineError(f"too few boundary cones ({len(left)} left, {len(right)} right)")
-            guess = reference_from_boundaries(left, right, self.pp.raceline.ds_m)
-            line = min_curvature_raceline(left, right, self.vp, self.pp.raceline, reference=guess)
-        except (RacelineError, ValueError) as exc:
+            line, race_v, left, right = result()
+        except RacelineError as exc:
             log.warning("raceline not built, staying on the local planner: %s", exc)
             self.raceline_failed = True
             return
-        # every cone must stay clear of the car on the raceline
-        clear = point_distances(inp.cones_xy, line.xy, closed=True)
-        if len(clear) and float(np.min(clear)) < 0.5 * self.vp.width_m:
-            log.warning(
-                "raceline passes %.2f m from a cone, staying on the local planner", float(np.min(clear))
-            )
-            self.raceline_failed = True
-            return
-        limits = SpeedLimits.from_vehicle(
-            self.vp,
-            axle_limits=True,
-            split=self.mp.torque_split or "fixed",
-            grip_scale=self.pp.raceline.grip_scale,
-            v_max_mps=float(self.mp.max_speed_mps or 20.0),
-            a_brake_max_mps2=self.pp.decel_mps2 * 1.5,
-            combined=True,
-        )
-        self.race_v = speed_profile(line.s, line.curvature, limits, closed=True)
+        self.race_v = race_v
         self.raceline = line
         self.race_left, self.race_right = left, right
         self._join = _join_offsets(line, inp, max(15.0, self.pp.raceline.join_s * max(inp.v_mps, 0.0)))
@@ -1139,6 +1144,65 @@ class TrackdriveMission(AutocrossMission):
         off[r >= m] = 0.0
         window = line.xy[idx] + normals(line.xy, closed=True)[idx] * off[:, None]
         return window, discrete_curvature(window)
+
+
+_RaceResult = tuple[Raceline, np.ndarray, np.ndarray, np.ndarray]
+_WORKER: ThreadPoolExecutor | None = None
+
+
+def _worker() -> ThreadPoolExecutor:
+    """The one thread that runs the missions' long jobs (created on first use)."""
+    global _WORKER
+    if _WORKER is None:
+        _WORKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planning-job")
+    return _WORKER
+
+
+def _make_raceline(
+    loop: np.ndarray,
+    line_pose: tuple[float, float, float, float],
+    cones_xy: np.ndarray,
+    colors: np.ndarray,
+    vp: VehicleParams,
+    pp: PlanningParams,
+    mp: MissionParams,
+) -> _RaceResult:
+    """The raceline of the closed map and its speed profile, from the first lap's trajectory ``loop`` and the
+    start line (``lx, ly, hx, hy``: a point and the driving direction).
+
+    Returns:
+        ``(line, speed, left, right)``: the raceline, its closed speed profile and the ordered boundaries.
+
+    Raises:
+        RacelineError: too few boundary cones, no solution, or a line that passes too close to a cone.
+    """
+    lx, ly, hx, hy = line_pose
+    along = (loop[:, 0] - lx) * hx + (loop[:, 1] - ly) * hy
+    start = int(np.argmin(np.abs(along[: max(2, len(loop) // 4)])))
+    loop = loop[start:]
+    try:
+        ref, _ = smooth(loop, 1.0, smoothing_m=0.3, closed=True)
+        left, right = ordered_boundaries(cones_xy, colors, ref)
+        if len(left) < 4 or len(right) < 4:
+            raise RacelineError(f"too few boundary cones ({len(left)} left, {len(right)} right)")
+        guess = reference_from_boundaries(left, right, pp.raceline.ds_m)
+        line = min_curvature_raceline(left, right, vp, pp.raceline, reference=guess)
+    except ValueError as exc:  # RacelineError included
+        raise RacelineError(str(exc)) from exc
+    # every cone must stay clear of the car on the raceline
+    clear = point_distances(cones_xy, line.xy, closed=True)
+    if len(clear) and float(np.min(clear)) < 0.5 * vp.width_m:
+        raise RacelineError(f"raceline passes {float(np.min(clear)):.2f} m from a cone")
+    limits = SpeedLimits.from_vehicle(
+        vp,
+        axle_limits=True,
+        split=mp.torque_split or "fixed",
+        grip_scale=pp.raceline.grip_scale,
+        v_max_mps=float(mp.max_speed_mps or 20.0),
+        a_brake_max_mps2=pp.decel_mps2 * 1.5,
+        combined=True,
+    )
+    return line, speed_profile(line.s, line.curvature, limits, closed=True), left, right
 
 
 def _join_offsets(line: Raceline, inp: MissionInput, length_m: float) -> tuple[int, np.ndarray] | None:

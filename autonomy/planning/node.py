@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from autonomy import msgs, topics
+from autonomy.clock import WallClock
 from autonomy.msgs import Mission
 from autonomy.planning.memory import ConeMemory
 from autonomy.planning.missions import MissionInput, MissionLogic, make_mission
@@ -81,6 +82,11 @@ class PlanningNode(Node):
     def from_settings(cls, settings: Any, mission: Mission) -> PlanningNode:
         """A node configured from the settings tree for ``mission``."""
         return cls(settings.planning, mission, settings.vehicle, settings.mission(mission))
+
+    async def start(self, rt: Any) -> None:
+        """On the wall clock the mission's long jobs (the raceline) run on a worker thread: a planning cycle
+        never blocks the event loop that also runs control and the CAN heartbeat."""
+        self.logic.background_jobs = isinstance(rt.clock, WallClock)
 
     def update_params(self, params: PlanningParams) -> None:
         """Swap in new (validated) planning settings; they take effect at the next cycle."""

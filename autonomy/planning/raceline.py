@@ -210,6 +210,7 @@ def min_curvature_raceline(
 
 
 _SLACK_WEIGHT = 1e3  # cost of curvature beyond the car's tightest turn, relative to the curvature itself
+_TURN_ROWS = 0.6  # stations nearer the turn limit than this share of it carry the constraint
 
 
 def _menger(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -252,7 +253,9 @@ def _solve(
     The linearised curvature is kept within ``kappa_max`` (the car's tightest turn with a margin) by a soft
     constraint: slacks ``xi >= 0`` with ``|kappa| <= kappa_max + xi`` and a cost of ``_SLACK_WEIGHT`` times
     ``sum xi^2 ds``, so a turn tighter than the car can take (below the rules' minimum radius) still gives
-    the widest line the track allows instead of no line.
+    the widest line the track allows instead of no line. Only the stations whose curvature is already near
+    the limit (``_TURN_ROWS`` of it; one step moves a line by at most ``max_step_m``, and the next iteration
+    sees the rest) carry the constraint: a hairpin adds a few rows, not a copy of the whole problem.
     """
     m = len(ref)
     ds = np.diff(arc_length(ref, closed=True))
@@ -264,17 +267,25 @@ def _solve(
     eye = sp.identity(m, format="csc")
     A: sp.spmatrix = eye
     lower, upper = lo, hi
-    if math.isfinite(kappa_max):
-        P = sp.block_diag([P, sp.diags(2.0 * _SLACK_WEIGHT * w)], format="csc")
-        q = np.concatenate([q, np.zeros(m)])
-        zero = sp.csc_matrix((m, m))
+    rows = np.flatnonzero(np.abs(k0) > _TURN_ROWS * kappa_max) if math.isfinite(kappa_max) else []
+    if len(rows):
+        c = len(rows)
+        P = sp.block_diag([P, sp.diags(2.0 * _SLACK_WEIGHT * w[rows])], format="csc")
+        q = np.concatenate([q, np.zeros(c)])
+        Jr = sp.csc_matrix(J)[rows]
+        ec = sp.identity(c, format="csc")
         A = sp.vstack(
-            [sp.hstack([eye, zero]), sp.hstack([J, -eye]), sp.hstack([J, eye]), sp.hstack([zero, eye])],
+            [
+                sp.hstack([eye, sp.csc_matrix((m, c))]),
+                sp.hstack([Jr, -ec]),
+                sp.hstack([Jr, ec]),
+                sp.hstack([sp.csc_matrix((c, m)), ec]),
+            ],
             format="csc",
         )
-        inf = np.full(m, np.inf)
-        lower = np.concatenate([lo, -inf, -kappa_max - k0, np.zeros(m)])
-        upper = np.concatenate([hi, kappa_max - k0, inf, inf])
+        inf = np.full(c, np.inf)
+        lower = np.concatenate([lo, -inf, -kappa_max - k0[rows], np.zeros(c)])
+        upper = np.concatenate([hi, kappa_max - k0[rows], inf, inf])
     solver = osqp.OSQP()
     solver.setup(
         sp.triu(P, format="csc"),

@@ -212,6 +212,46 @@ def test_trackdrive_joins_the_raceline_from_the_cars_pose(name: str):
 
 
 @needs_tracks
+def test_trackdrive_builds_the_raceline_on_the_worker_thread():
+    """On the wall clock (``background_jobs``) the raceline is built on a worker thread: the planning cycles
+    go on with valid local paths meanwhile, then the car takes the raceline."""
+    import time
+
+    tr = load("eufs_sim/Hairpin_02_03_2023.csv")
+    logic = make_mission(Mission.TRACKDRIVE, MissionParams(laps=3), PlanningParams(), VP)
+    logic.background_jobs = True
+    car = IdealFollower(tr.start_xy[0], tr.start_xy[1], tr.start_yaw)
+    t, pending_cycles, kinds = 0.0, 0, []
+    while t < 60.0 and "raceline" not in kinds:
+        inp = MissionInput(t, car.x, car.y, car.yaw, car.v, tr.cones_xy, tr.colors, as_state=ASState.DRIVING)
+        out = logic.update(inp)
+        if logic._race_job is not None:
+            pending_cycles += 1
+            assert out.valid and out.kind != "raceline"
+            time.sleep(0.02)  # the worker's time: in the sim a cycle takes no wall time
+        kinds.append(out.kind)
+        car.move(out, 0.1)
+        t += 0.1
+    assert pending_cycles >= 1
+    assert "raceline" in kinds and logic.raceline is not None and not logic.raceline_failed
+
+
+def test_planning_node_runs_long_jobs_in_the_background_on_the_wall_clock():
+    import asyncio
+
+    from autonomy.clock import SimClock, WallClock
+    from autonomy.planning.node import PlanningNode
+    from autonomy.runtime import Runtime
+
+    for clock, background in ((SimClock(), False), (WallClock(), True)):
+        node = PlanningNode(PlanningParams(), Mission.TRACKDRIVE, VP)
+        rt = Runtime(clock)
+        rt.add(node)
+        asyncio.run(node.start(rt))
+        assert node.logic.background_jobs is background
+
+
+@needs_tracks
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["pacsim/FSG21.yaml", "eufs_sim/Hairpin_02_03_2023.csv"])
 def test_trackdrive_brakes_for_the_stop_zone_on_the_last_lap(name: str):
