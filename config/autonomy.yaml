@@ -42,7 +42,7 @@ control:
   path_max_age_s: 0.5
   pose_max_age_s: 0.1
   stale_brake: 0.6
-  speed_preview_s: 0.15
+  speed_preview_s: 0.3
   raceline_speed_preview_s: 0.15
   raceline_lateral_preview_s: 0.1
 safety:

@@ -57,7 +57,14 @@ class ControlParams(Params):
     pose_max_age_s: float = param(0.1, 0.01, 2.0, "s", "older pose (and odometry): brake")
     stale_brake: float = param(0.6, 0.0, 1.0, "", "brake request when the path or pose is stale or invalid")
     speed_preview_s: float = param(
-        0.15, 0.0, 2.0, "s", "the target speed is read this far ahead of the car", tunable=True
+        0.3,
+        0.0,
+        2.0,
+        "s",
+        "the target speed is read this far ahead of the car on the local paths (0.15 s: autocross 3 % faster "
+        "with ideal perception, but with full perception the path tightens late in chicanes and the car "
+        "brushes cones)",
+        tunable=True,
     )
     raceline_speed_preview_s: float = param(
         0.15,
