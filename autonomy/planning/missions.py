@@ -1034,10 +1034,12 @@ class TrackdriveMission(AutocrossMission):
         """Start the raceline on the closed map: in-line, or on the worker thread (``background_jobs``); the
         car stays on the local planner until it is taken."""
         assert self.lap_loop is not None
-        c = self.counter
+        loop = self.lap_loop
+        # the loop from where it crosses the start line
+        along = self.counter.along(loop[:, 0], loop[:, 1])
+        start = int(np.argmin(np.abs(along[: max(2, len(loop) // 4)])))
         args = (
-            self.lap_loop.copy(),
-            (c.lx, c.ly, c.hx, c.hy),
+            loop[start:].copy(),
             np.array(inp.cones_xy, float),
             np.array(inp.colors),
             self.vp,
@@ -1160,15 +1162,14 @@ def _worker() -> ThreadPoolExecutor:
 
 def _make_raceline(
     loop: np.ndarray,
-    line_pose: tuple[float, float, float, float],
     cones_xy: np.ndarray,
     colors: np.ndarray,
     vp: VehicleParams,
     pp: PlanningParams,
     mp: MissionParams,
 ) -> _RaceResult:
-    """The raceline of the closed map and its speed profile, from the first lap's trajectory ``loop`` and the
-    start line (``lx, ly, hx, hy``: a point and the driving direction).
+    """The raceline of the closed map and its speed profile, from the first lap's trajectory ``loop`` (from the
+    start line on).
 
     Returns:
         ``(line, speed, left, right)``: the raceline, its closed speed profile and the ordered boundaries.
@@ -1176,10 +1177,6 @@ def _make_raceline(
     Raises:
         RacelineError: too few boundary cones, no solution, or a line that passes too close to a cone.
     """
-    lx, ly, hx, hy = line_pose
-    along = (loop[:, 0] - lx) * hx + (loop[:, 1] - ly) * hy
-    start = int(np.argmin(np.abs(along[: max(2, len(loop) // 4)])))
-    loop = loop[start:]
     try:
         ref, _ = smooth(loop, 1.0, smoothing_m=0.3, closed=True)
         left, right = ordered_boundaries(cones_xy, colors, ref)
