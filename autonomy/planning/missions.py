@@ -59,6 +59,8 @@ from autonomy.vehicle.params import VehicleParams
 
 log = logging.getLogger(__name__)
 
+_MAX_DEPARTS = 3  # cycles the last path is kept while the only lane found goes elsewhere (0.3 s at 10 Hz)
+
 
 def _e2() -> np.ndarray:
     return np.zeros((0, 2))
@@ -276,6 +278,7 @@ class MissionLogic(abc.ABC):
 
     # ------------------------------------------------------------------------------------- hooks
     _fail_reason = ""
+    _departs = 0  # cycles in a row the only lane found left the path the car is on
 
     def _on_start(self, inp: MissionInput) -> None:
         """Called once with the first (staging) pose."""
@@ -292,16 +295,28 @@ class MissionLogic(abc.ABC):
         """The local planner's path ahead of the car."""
         last = self._last_safe
         previous = last.xy if last is not None and last.kind in ("centerline", "boundary") else None
-        res: PlannedPath = plan_path(
-            inp.cones_xy,
-            inp.colors,
-            np.array([inp.x, inp.y]),
-            inp.yaw,
-            self.pp,
-            previous=previous,
-            speed_mps=max(inp.v_mps, 0.0),
-        )
-        if not res.valid:
+
+        def plan(prev: np.ndarray | None) -> PlannedPath:
+            return plan_path(
+                inp.cones_xy,
+                inp.colors,
+                np.array([inp.x, inp.y]),
+                inp.yaw,
+                self.pp,
+                previous=prev,
+                speed_mps=max(inp.v_mps, 0.0),
+            )
+
+        res = plan(previous)
+        if res.departs:
+            # the only lane found leaves the path the car is on: keep that path for a few cycles (a one-frame
+            # wrong lane), then believe the new lane (the car had the wrong path)
+            self._departs += 1
+            if self._departs > _MAX_DEPARTS:
+                res = plan(None)
+        if res.valid:
+            self._departs = 0
+        else:
             self._fail_reason = res.reason
             return None
         return _Plan(res.xy, res.curvature, res.left, res.right, kind=res.kind, v_cap=v_cap, v_end=0.0)

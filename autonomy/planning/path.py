@@ -20,7 +20,7 @@ import numpy as np
 from autonomy.msgs import ConeColor
 from autonomy.planning.boundaries import grow_boundaries
 from autonomy.planning.centerline import delaunay_centerline
-from autonomy.planning.geometry import arc_length, point_distances, signed_offsets, smooth
+from autonomy.planning.geometry import arc_length, point_distances, project, signed_offsets, smooth
 from autonomy.planning.lane import LaneEstimate
 from autonomy.planning.local_line import curvature_limited_path
 from autonomy.planning.params import LocalLineParams, PlanningParams
@@ -30,6 +30,9 @@ _UNKNOWN, _BLUE, _YELLOW = int(ConeColor.UNKNOWN), int(ConeColor.BLUE), int(Cone
 
 _CAR_CLEARANCE_M = 0.85  # a cone nearer the path than this would touch the car (half width + cone radius)
 _BOUNDARY_TOLERANCE_M = 0.6  # boundary cones lie within this of half the lane width from the centre path
+_DEPART_REACH_M = 10.0  # a fallback path is compared with the previous plan over this much of it
+_DEPART_LIMIT_M = 1.0  # a fallback path that leaves the previous plan by more than this (and more than the
+# colour-aware path does) is not taken for its length alone
 
 
 _DEFAULT_PARAMS = PlanningParams()
@@ -49,6 +52,8 @@ class PlannedPath:
         left, right: (K, 2) boundary points [m] the path was built from (virtual cones included).
         valid: a safe path was found; otherwise ``reason`` says why and the arrays may be empty.
         kind: "centerline" (colour-aware) or "boundary" (colour-free).
+        departs: not valid because the only path found leaves ``previous`` (the plan the car is on) by more
+            than ``_DEPART_LIMIT_M`` within ``_DEPART_REACH_M``: keep the previous plan for now.
     """
 
     xy: np.ndarray = field(default_factory=_e2)
@@ -58,6 +63,7 @@ class PlannedPath:
     valid: bool = False
     reason: str = ""
     kind: str = "centerline"
+    departs: bool = False
 
     @property
     def length_m(self) -> float:
@@ -159,7 +165,24 @@ def plan_path(
     lane_b = grow_boundaries(cones, side_cols, pos, yaw, p.horizon_m, p.boundaries)
     if lane_b.ok:
         res_b = _finish(lane_b, cones, pos, yaw, p, prev, v0)
-        if res_b.valid and (best is None or res_b.length_m > best.length_m + 1.0):
+        if res_b.valid and best is None and prev is not None:
+            # the colour-aware lane failed for this frame (a kink in it, a cone misread): a colour-free lane
+            # that goes elsewhere than the plan the car is on is more likely a wrong lane than a new track
+            gone = _departure(res_b.xy, pos, prev)
+            if gone > _DEPART_LIMIT_M:
+                reasons.append(f"boundary: leaves the previous path by {gone:.1f} m")
+                return PlannedPath(
+                    left=res_b.left,
+                    right=res_b.right,
+                    valid=False,
+                    reason="; ".join(reasons),
+                    kind="boundary",
+                    departs=True,
+                )
+        if res_b.valid and (
+            best is None
+            or (res_b.length_m > best.length_m + 1.0 and not _departs(res_b.xy, best.xy, pos, prev))
+        ):
             best = res_b
         elif not res_b.valid:
             reasons.append(f"boundary: {res_b.reason}")
@@ -168,6 +191,31 @@ def plan_path(
     if best is not None:
         return best
     return _invalid("; ".join(reasons), "boundary")
+
+
+def _departure(xy: np.ndarray, pos: np.ndarray, prev: np.ndarray) -> float:
+    """Largest distance [m] of the first ``_DEPART_REACH_M`` of path ``xy`` from the previous plan ahead of
+    the car (only as far as that plan goes)."""
+    _, _, s_car, _ = project(prev, pos)
+    ahead = float(arc_length(prev)[-1]) - s_car - 1.0
+    s = arc_length(xy)
+    part = xy[s <= min(_DEPART_REACH_M, ahead)]
+    if len(part) == 0:
+        return 0.0
+    return float(np.max(point_distances(part, prev)))
+
+
+def _departs(candidate: np.ndarray, other: np.ndarray, pos: np.ndarray, prev: np.ndarray | None) -> bool:
+    """The candidate leaves the path the car is on where the other path stays with it.
+
+    The colour-free planner can find a longer lane that is not the track (straight on at a hairpin, across
+    to the next straight). Taken for one cycle, the car steers for it and back: on thin, in a hairpin, the
+    car then met the turn with the steering at its stop and hit 2 cones.
+    """
+    if prev is None:
+        return False
+    d_cand = _departure(candidate, pos, prev)
+    return d_cand > _DEPART_LIMIT_M and d_cand > _departure(other, pos, prev) + 0.5
 
 
 def _median(values: np.ndarray) -> float:

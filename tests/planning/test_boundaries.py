@@ -97,3 +97,26 @@ def test_real_track_without_colours_and_20_percent_cones_missing(name: str):
             close += float(np.max(point_distances(near, c, closed=True))) < 0.5
     assert ok >= 0.85 * n
     assert close >= 0.85 * ok
+
+
+def _arc_left(radius_m: float, length_m: float) -> np.ndarray:
+    """A path from the origin along +x that turns left on a circle of ``radius_m``."""
+    a = np.linspace(0.0, length_m / radius_m, 60)
+    return np.column_stack([radius_m * np.sin(a), radius_m * (1.0 - np.cos(a))])
+
+
+def test_a_colour_free_lane_that_leaves_the_path_the_car_is_on_is_held_back():
+    # uncoloured cones: only the boundary planner finds the lane, and it goes straight on
+    left, right = lane()
+    cones = np.vstack([left, right])
+    colors = np.zeros(len(cones), int)
+    straight = np.column_stack([np.linspace(-1.0, 30.0, 40), np.zeros(40)])
+    assert plan_path(cones, colors, np.zeros(2), 0.0).valid
+    kept = plan_path(cones, colors, np.zeros(2), 0.0, previous=straight)
+    assert kept.valid and kept.kind == "boundary" and not kept.departs
+    # the car is on a path that turns left (a hairpin it saw a moment ago): one frame's straight lane that
+    # leaves it by metres is not taken; the result says why, and that the previous path is the one to keep
+    turning = _arc_left(8.0, 20.0)
+    held = plan_path(cones, colors, np.zeros(2), 0.0, previous=turning)
+    assert not held.valid and held.departs
+    assert "leaves the previous path" in held.reason

@@ -395,3 +395,29 @@ def test_manual_only_watches():
     colors = np.array([2] * 10 + [1] * 10, np.int8)
     out = logic.update(MissionInput(0.0, 0.0, 0.0, 0.0, 3.0, cones, colors, as_state=ASState.MANUAL))
     assert out.valid and np.all(out.speed == 0.0) and not out.finished
+
+
+def test_a_lane_that_leaves_the_path_is_held_back_a_few_cycles_then_taken():
+    from autonomy.planning.missions import _MAX_DEPARTS, _Plan
+
+    # uncoloured cones of a straight lane; the car is on a path that turns left off it
+    x = np.arange(-4.0, 60.0, 4.0)
+    cones = np.vstack(
+        [np.column_stack([x, np.full(len(x), 1.75)]), np.column_stack([x, np.full(len(x), -1.75)])]
+    )
+    colors = np.zeros(len(cones), int)
+    a = np.linspace(0.0, 2.5, 60)
+    turning = np.column_stack([8.0 * np.sin(a), 8.0 * (1.0 - np.cos(a))])
+    logic = make_mission(Mission.AUTOCROSS, MissionParams(), PlanningParams(), VP)
+    logic._last_safe = _Plan(turning, np.full(60, 1.0 / 8.0), kind="centerline", v_cap=10.0)
+    inp = MissionInput(0.0, 0.0, 0.0, 0.0, 5.0, cones, colors, as_state=ASState.DRIVING)
+    got = [logic._local(inp, 10.0) for _ in range(_MAX_DEPARTS + 1)]
+    # held back (the mission keeps its last safe path), then believed: the car had the wrong path
+    assert all(g is None for g in got[:_MAX_DEPARTS])
+    assert "leaves the previous path" in logic._fail_reason
+    new = got[-1]
+    assert new is not None and new.kind == "boundary"
+    assert float(np.max(np.abs(new.xy[:, 1]))) < 0.3
+    # a lane that agrees with the path resets the count
+    logic._last_safe = new
+    assert logic._local(inp, 10.0) is not None and logic._departs == 0
