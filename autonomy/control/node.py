@@ -36,6 +36,9 @@ from autonomy.runtime import Node
 from autonomy.vehicle.params import VehicleParams
 
 
+_UNDERSTEER_MIN_GRIP_SHARE = 0.4  # the understeer lift needs this share of the grip in lateral acceleration
+
+
 class PathFollower:
     """Steering and speed along one path: the pure part of the control node.
 
@@ -59,6 +62,7 @@ class PathFollower:
         self._s: np.ndarray = np.zeros(0)
         self._last_index: int | None = None
         self.mpc_failures = 0
+        self.understeer_lifts = 0  # cycles the speed target was held for understeer (see understeer_lift_m)
 
     def _arc(self, path: msgs.Path) -> np.ndarray:
         if self._path_id != id(path):
@@ -162,9 +166,23 @@ class PathFollower:
             pp = pure_pursuit(xy, state.x, state.y, state.yaw, v, p.pure_pursuit, vp, s, cp, kappa_pp)
             steer = pp.steer_rad
         rear_slip = -math.atan2(state.vy - vp.lr_m * state.yaw_rate, max(v, 1.0))
-        slip_max = max_front_slip(vp, v, state.ax, p.front_max_utilisation, rear_slip, (0.8, 0.95), *self._shares)
+        slip_max = max_front_slip(
+            vp, v, state.ax, p.front_max_utilisation, rear_slip, (0.8, 0.95), *self._shares
+        )
         lo, hi = front_slip_window(vp, v, state.vy, state.yaw_rate, slip_max)
+        clipped = steer - hi if steer > hi else (lo - steer if steer < lo else 0.0)
         steer = max(lo, min(hi, steer))
+        if (
+            path.kind != "raceline"
+            and clipped > 0.02
+            and abs(cp.lateral) > p.understeer_lift_m
+            and abs(v * state.yaw_rate) > _UNDERSTEER_MIN_GRIP_SHARE * vp.tyre.mu * 9.81
+            and v_ref > v
+        ):
+            # understeer: the car corners hard and is off the path with the steering it needs past the front
+            # tyres' window; more speed needs more lateral force and takes load off the front axle
+            v_ref, a_ref = v, 0.0
+            self.understeer_lifts += 1
         ax_load = self._load_transfer(state.ax, dt)
         lon = self.pid.update(
             v_ref,

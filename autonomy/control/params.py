@@ -92,6 +92,15 @@ class ControlParams(Params):
         "circle, and a longer preview takes brake force the profile counts on (the car runs into turns fast)",
         tunable=True,
     )
+    understeer_lift_m: float = param(
+        0.2,
+        0.0,
+        5.0,
+        "m",
+        "on a local path, a car this far off it while the front tyres limit its steering gets no more speed "
+        "(the steering it needs is past the grip window: accelerating only takes front load away)",
+        tunable=True,
+    )
     front_max_utilisation: float = param(
         0.92,
         0.5,

@@ -31,8 +31,9 @@ _UNKNOWN, _BLUE, _YELLOW = int(ConeColor.UNKNOWN), int(ConeColor.BLUE), int(Cone
 _CAR_CLEARANCE_M = 0.85  # a cone nearer the path than this would touch the car (half width + cone radius)
 _BOUNDARY_TOLERANCE_M = 0.6  # boundary cones lie within this of half the lane width from the centre path
 _DEPART_REACH_M = 10.0  # a fallback path is compared with the previous plan over this much of it
-_DEPART_LIMIT_M = 1.0  # a fallback path that leaves the previous plan by more than this (and more than the
-# colour-aware path does) is not taken for its length alone
+_DEPART_LIMIT_M = 1.0  # the only path found leaves the previous plan by more than this: keep that plan
+_SWITCH_LIMIT_M = 0.4  # a longer colour-free path that leaves the previous plan by more than this (and more
+# than the colour-aware path does) is not taken for its length alone
 
 
 _DEFAULT_PARAMS = PlanningParams()
@@ -215,7 +216,7 @@ def _departs(candidate: np.ndarray, other: np.ndarray, pos: np.ndarray, prev: np
     if prev is None:
         return False
     d_cand = _departure(candidate, pos, prev)
-    return d_cand > _DEPART_LIMIT_M and d_cand > _departure(other, pos, prev) + 0.5
+    return d_cand > _SWITCH_LIMIT_M and d_cand > _departure(other, pos, prev) + 0.3
 
 
 def _median(values: np.ndarray) -> float:

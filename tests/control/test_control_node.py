@@ -209,3 +209,29 @@ def test_load_split_caps_only_once_the_gated_command_carries_the_shares():
     node.step(0.04)
     assert node.follower.split_applied
     assert rt.bus.latest(topics.CMD).torque_nm > 1.3 * fixed_cap
+
+
+@pytest.mark.parametrize("kind", ["centerline", "raceline"])
+def test_understeering_car_off_a_local_path_gets_no_more_speed(kind: str):
+    """1.5 m off a local path, cornering away from it at 6.4 m/s^2 with the steering it needs past the front
+    tyres' window: the target is held at the car's speed instead of the path's 12 m/s (the raceline's
+    profile is left to the MPC and the PID)."""
+    rt, node = make()
+    rt.bus.publish(topics.POSE, msgs.VehicleState(0.0, 0.0, -1.5, 0.0, 8.0, yaw_rate=-0.8))
+    rt.bus.publish(topics.PATH, straight_path(0.0, speed=12.0, kind=kind))
+    rt.bus.publish(topics.AS_STATUS, msgs.ASStatus(0.0, ASState.DRIVING, None, EBSState.ARMED))
+    node.step(0.0)
+    cmd = rt.bus.latest(topics.CMD)
+    if kind == "raceline":
+        assert cmd.target_speed_mps == pytest.approx(12.0)
+        assert node.follower.understeer_lifts == 0
+    else:
+        assert cmd.target_speed_mps == pytest.approx(8.0)
+        assert node.follower.understeer_lifts == 1
+    # on the path, the same car accelerates to the path's speed
+    rt2, node2 = make()
+    rt2.bus.publish(topics.POSE, msgs.VehicleState(0.0, 0.0, 0.0, 0.0, 8.0))
+    rt2.bus.publish(topics.PATH, straight_path(0.0, speed=12.0, kind=kind))
+    rt2.bus.publish(topics.AS_STATUS, msgs.ASStatus(0.0, ASState.DRIVING, None, EBSState.ARMED))
+    node2.step(0.0)
+    assert rt2.bus.latest(topics.CMD).target_speed_mps == pytest.approx(12.0)
