@@ -35,7 +35,6 @@ from autonomy.planning.params import MissionParams
 from autonomy.runtime import Node
 from autonomy.vehicle.params import VehicleParams
 
-
 _UNDERSTEER_MIN_GRIP_SHARE = 0.4  # the understeer lift needs this share of the grip in lateral acceleration
 
 

@@ -267,7 +267,9 @@ def _solve(
     eye = sp.identity(m, format="csc")
     A: sp.spmatrix = eye
     lower, upper = lo, hi
-    rows = np.flatnonzero(np.abs(k0) > _TURN_ROWS * kappa_max) if math.isfinite(kappa_max) else []
+    rows = (
+        np.flatnonzero(np.abs(k0) > _TURN_ROWS * kappa_max) if math.isfinite(kappa_max) else np.zeros(0, int)
+    )
     if len(rows):
         c = len(rows)
         P = sp.block_diag([P, sp.diags(2.0 * _SLACK_WEIGHT * w[rows])], format="csc")
