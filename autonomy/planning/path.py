@@ -112,7 +112,9 @@ def plan_path(
 
     Returns:
         A :class:`PlannedPath` in the frame of the input. ``valid`` is false (with ``reason``) for fewer than
-        two cones per side, non-finite input, or cones that form no track; it never raises on bad input.
+        two cones per side, non-finite input, or cones that form no track; it never raises on bad input. With
+        ``previous``, it is also false, with ``departs`` set, when only the colour-free lane was found and it
+        leaves ``previous`` by more than 1 m within 10 m (a caller keeps its previous path for a few cycles).
     """
     p = params if params is not None else _DEFAULT_PARAMS
     try:
@@ -168,7 +170,8 @@ def plan_path(
         res_b = _finish(lane_b, cones, pos, yaw, p, prev, v0)
         if res_b.valid and best is None and prev is not None:
             # the colour-aware lane failed for this frame (a kink in it, a cone misread): a colour-free lane
-            # that goes elsewhere than the plan the car is on is more likely a wrong lane than a new track
+            # that goes elsewhere than the plan the car is on is more likely a wrong lane than a new track (on
+            # thin, one such frame in a hairpin had the car steer away and meet the turn at full lock)
             gone = _departure(res_b.xy, pos, prev)
             if gone > _DEPART_LIMIT_M:
                 reasons.append(f"boundary: leaves the previous path by {gone:.1f} m")
@@ -210,8 +213,7 @@ def _departs(candidate: np.ndarray, other: np.ndarray, pos: np.ndarray, prev: np
     """The candidate leaves the path the car is on where the other path stays with it.
 
     The colour-free planner can find a longer lane that is not the track (straight on at a hairpin, across
-    to the next straight). Taken for one cycle, the car steers for it and back: on thin, in a hairpin, the
-    car then met the turn with the steering at its stop and hit 2 cones.
+    to the next straight); taken for one cycle, the car steers for it and back.
     """
     if prev is None:
         return False
