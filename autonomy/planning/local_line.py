@@ -37,6 +37,8 @@ _PENALTY = 200.0  # weight of the squared curvature beyond the limit [m^2 per (1
 _SMOOTH = 1.0  # weight of the squared shift change [1/m per m^2]
 _REGULARISE = 0.01  # weight of the squared shift [1/m^2]: where the centre path is fine, the line joins it
 _RELAX_SLOPE = 0.3  # the bounds widened to the car's position close in by this much per metre past it
+# ... and no faster than a parabola of this curvature [1/m]: the line leaves the car's heading smoothly
+_RELAX_CURVATURE_1PM = 0.15
 _FULL_TURN_1PM = 0.2  # a turn this sharp keeps the full outside clearance
 _BEHIND_M = 3.0  # the line behind the car keeps within this of the car's offset [m]
 _TIGHT_ROOM_M = 0.8  # a station with less room than this for its shift keeps to the middle of it [m]
@@ -106,8 +108,11 @@ def curvature_limited_path(
 
     def limits(clear: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = _bounds(ref, nrm, polys, obstacles, clear, 0.5 * width_m)
-        # a car nearer the cones than the clearance: the bounds widen to where it is, and close in ahead of it
-        reach = _RELAX_SLOPE * np.maximum(s - s[pinned[-1]], 0.0)
+        # a car nearer the cones than the clearance: the bounds widen to where it is, and close in ahead of it,
+        # first along a parabola (linearly from the car they would kink the line at it, sharper than the car
+        # can steer, and pure pursuit, aiming short at the kink, would not turn in)
+        past = np.maximum(s - s[pinned[-1]], 0.0)
+        reach = np.minimum(_RELAX_SLOPE * past, 0.5 * _RELAX_CURVATURE_1PM * past**2)
         lo = np.minimum(lo, float(np.min(start)) + reach)
         hi = np.maximum(hi, float(np.max(start)) - reach)
         # behind the car the line only continues the one the car came along: no bounds but a wide box

@@ -136,6 +136,41 @@ def test_stitching_refuses_a_previous_path_far_from_the_car():
     assert near is not None and np.allclose(near, 0.2)
 
 
+def test_car_nearer_the_outside_cones_than_the_clearance_is_led_back_without_a_kink():
+    """Found on small_track_2 (autocross): the car's line ran 0.85 m from the outside cones of a bend (the
+    clearance there is 1.3 m); bounds closing in linearly from the car turned the new line's first metre by
+    0.3 rad (0.64 1/m here, more than the car can steer), and pure pursuit, aiming short at the kink, went
+    straight on. Bounds that close in along a parabola keep the car's heading: no curvature much beyond the
+    bend's, and the clearance is back within a few metres."""
+    r_c = 6.0
+    c, cones, colors = bend(1.6, r_c, 3.5)
+    n, s = normals(c), arc_length(c)
+    i_car = int(np.argmin(np.hypot(*(c - [r_c * math.sin(0.3), r_c - r_c * math.cos(0.3)]).T)))
+    previous = c - n * 0.9  # 0.9 m right of the centre: on the outside of the left bend
+    car = previous[i_car]
+    outside = cones[colors == YELLOW]
+    assert float(np.min(np.hypot(*(outside - car).T))) < 0.9
+    out = curvature_limited_path(
+        resample(c[s > s[i_car] - 2.0], 0.5),
+        cones[colors == BLUE],
+        outside,
+        cones,
+        car,
+        previous[s > s[i_car] - 4.0],
+        3.5,
+        0.5,
+        LocalLineParams(),
+    )
+    assert out is not None
+    xy, kappa = out
+    s_line = arc_length(xy)
+    s_car = float(s_line[np.argmin(np.hypot(*(xy - car).T))])
+    ahead = (s_line >= s_car - 0.5) & (s_line < s_car + 5.0)
+    assert float(np.max(np.abs(kappa[ahead]))) < 1.0 / r_c + 0.05
+    later = (s_line > s_car + 4.0) & (s_line < s_car + 8.0)
+    assert float(np.min(point_distances(xy[later], outside))) > 1.3
+
+
 def test_fast_car_gets_no_sharp_swerve_right_ahead():
     """At 10 m/s the car can turn no sharper than 6 / 100 = 0.06 1/m before it has braked: the line's first
     metres respect what the speed it can have there allows."""
