@@ -74,15 +74,18 @@ class SlamParams(Params):
     stationary_max_frames: int = param(
         20, 0, 1000, "", "stationary frames attached to one keyframe; later ones only vote colours"
     )
-    odom_xy_std_min_m: float = param(0.005, 1e-4, 1.0, "m", "odometry factor translation noise floor")
-    odom_long_std_per_m: float = param(0.005, 0.0, 1.0, "", "odometry longitudinal noise per m travelled")
+    odom_xy_std_min_m: float = param(0.002, 1e-4, 1.0, "m", "odometry factor translation noise floor")
+    odom_long_std_per_m: float = param(0.003, 0.0, 1.0, "", "odometry longitudinal noise per m travelled")
     odom_lat_std_per_m: float = param(
-        0.005, 0.0, 1.0, "", "odometry lateral (side-slip) noise per m travelled"
+        0.002, 0.0, 1.0, "", "odometry lateral (side-slip) noise per m travelled"
     )
     odom_lat_std_per_rad: float = param(0.1, 0.0, 5.0, "m/rad", "odometry lateral noise per rad turned")
-    odom_yaw_std_min_rad: float = param(0.0005, 1e-5, 1.0, "rad", "odometry factor heading noise floor")
-    odom_yaw_std_per_m: float = param(0.0002, 0.0, 1.0, "rad/m", "odometry heading noise per m")
+    odom_yaw_std_min_rad: float = param(0.0002, 1e-5, 1.0, "rad", "odometry factor heading noise floor")
+    odom_yaw_std_per_m: float = param(0.0001, 0.0, 1.0, "rad/m", "odometry heading noise per m")
     odom_yaw_std_per_rad: float = param(0.003, 0.0, 1.0, "", "odometry heading noise per rad turned")
+    odom_long_std_per_mps: float = param(
+        0.02, 0.0, 1.0, "s", "odometry longitudinal noise per m/s of speed change (wheel slip)"
+    )
     prior_xy_std_m: float = param(0.001, 1e-5, 10.0, "m", "prior on the first pose (the staging pose)")
     prior_yaw_std_rad: float = param(2e-4, 1e-6, 3.0, "rad")
     # cone measurements

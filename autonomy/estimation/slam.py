@@ -267,6 +267,8 @@ class ConeSlam:
         self._huber = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_k)
         self._k = -1
         self._kf_odom: Pose | None = None
+        self._kf_stamp = 0.0
+        self._kf_speed: float | None = None  # mean speed over the step to the last keyframe [m/s]
         self._kf_reuses = 0  # stationary frames attached to the last keyframe
         self._kf_travel = 0.0
         self._since_refresh = 0
@@ -679,10 +681,18 @@ class ConeSlam:
         model = gtsam.noiseModel.Robust.Create(self._huber, gtsam.noiseModel.Gaussian.Covariance(S))
         return math.atan2(y, x), r, model
 
-    def _odom_noise(self, d: Pose) -> gtsam.noiseModel.Base:
+    def _step_speed(self, d: Pose, stamp: float) -> float:
+        """Mean speed [m/s] over the odometry step ``d`` from the last keyframe to ``stamp``."""
+        dt = stamp - self._kf_stamp
+        return math.hypot(d[0], d[1]) / dt if dt > 1e-3 else (self._kf_speed or 0.0)
+
+    def _odom_noise(self, d: Pose, dv_mps: float = 0.0) -> gtsam.noiseModel.Base:
+        """Noise of the odometry step ``d``: it grows with the travel, the turn and the change of speed
+        ``dv_mps`` since the step before (the wheels slip under braking and traction: in the sim the
+        odometry reads up to 4 % long into a braking zone, against 0.3 % at constant speed)."""
         p = self.p
         dist = math.hypot(d[0], d[1])
-        s_long = p.odom_xy_std_min_m + p.odom_long_std_per_m * dist
+        s_long = p.odom_xy_std_min_m + p.odom_long_std_per_m * dist + p.odom_long_std_per_mps * dv_mps
         s_lat = p.odom_xy_std_min_m + p.odom_lat_std_per_m * dist + p.odom_lat_std_per_rad * abs(d[2])
         s_yaw = p.odom_yaw_std_min_rad + p.odom_yaw_std_per_m * dist + p.odom_yaw_std_per_rad * abs(d[2])
         return gtsam.noiseModel.Diagonal.Sigmas(np.array([s_long, s_lat, s_yaw]))
@@ -718,7 +728,9 @@ class ConeSlam:
                 )
             else:
                 d = between(self._kf_odom, T_odom_base)
-                graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), gtsam.Pose2(*d), self._odom_noise(d)))
+                speed = self._step_speed(d, stamp)
+                dv = abs(speed - self._kf_speed) if self._kf_speed is not None else 0.0
+                graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), gtsam.Pose2(*d), self._odom_noise(d, dv)))
         for i, j in zip(a.det_idx.tolist(), a.lm_idx.tolist(), strict=True):
             b, r, model = self._br_noise(float(xy[i, 0]), float(xy[i, 1]), cov[i])
             graph.add(gtsam.BearingRangeFactor2D(X(k), L(j), gtsam.Rot2(b), r, model))
@@ -739,8 +751,11 @@ class ConeSlam:
             self._n -= len(new_lms)
             return
         if not reuse:
+            if self._kf_odom is not None:
+                self._kf_speed = self._step_speed(between(self._kf_odom, T_odom_base), stamp)
             self._k = k
             self._kf_odom = T_odom_base
+            self._kf_stamp = stamp
             self._kf_reuses = 0
             st.keyframes += 1
         T_map_base = (est_pose.x(), est_pose.y(), est_pose.theta())

@@ -227,3 +227,31 @@ def test_waiting_in_staging_does_not_grow_the_graph() -> None:
     m = slam.cone_map(30.0)
     d = np.min(np.linalg.norm(m.xy[:, None, :] - cones[None, :, :], axis=2), axis=0)
     assert d.max() < 0.05
+
+
+def test_odometry_factor_noise_grows_with_the_change_of_speed() -> None:
+    slam = ConeSlam(SlamParams())
+    step = (1.0, 0.0, 0.0)
+    steady = slam._odom_noise(step).sigmas()
+    braking = slam._odom_noise(step, 2.0).sigmas()
+    # the wheels slip under braking: the longitudinal noise grows, the lateral and heading noise do not
+    assert braking[0] == pytest.approx(steady[0] + 2.0 * SlamParams().odom_long_std_per_mps)
+    assert braking[1:] == pytest.approx(steady[1:])
+
+
+@pytest.mark.slow
+def test_slam_closes_the_loop_of_a_large_track_on_a_seed_where_it_drifted() -> None:
+    # fsds_default, seed 1: with the odometry factors 3 to 20 times looser than the odometry's measured
+    # error the landmark chain drifted 0.6 m in lap 1 (odometry alone: 0.23 m), the loop never closed and
+    # the car drove all laps on the local planner (pose RMSE 0.92 m)
+    from autonomy.config import load_settings
+    from autonomy.msgs import Mission
+    from autonomy.sim.track import load_track
+    from autonomy.stack import SimOptions, run_sim
+
+    tr = load_track(TRACKS / "track_database" / "fsds_default_cones.csv")
+    s = run_sim(load_settings(), tr, Mission.TRACKDRIVE, SimOptions(seed=1, laps=2))
+    assert s["completed"], s["status"]
+    assert s["pose_rmse_m"] < 0.2
+    assert s["map_missing"] == 0
+    assert s["lap_time_ratio"] < 1.3  # the second lap was on the raceline: the map closed
