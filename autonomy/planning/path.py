@@ -32,6 +32,8 @@ _CAR_CLEARANCE_M = 0.85  # a cone nearer the path than this would touch the car 
 _BOUNDARY_TOLERANCE_M = 0.6  # boundary cones lie within this of half the lane width from the centre path
 _DEPART_REACH_M = 10.0  # a fallback path is compared with the previous plan over this much of it
 _DEPART_LIMIT_M = 1.0  # the only path found leaves the previous plan by more than this: keep that plan
+_SIDE_BAND_M = (0.9, 3.0)  # a cone without a side colour this far left or right of the previous plan is on
+# that side (for the colour-aware lane)
 _SWITCH_LIMIT_M = 0.4  # a longer colour-free path that leaves the previous plan by more than this (and more
 # than the colour-aware path does) is not taken for its length alone
 
@@ -154,7 +156,11 @@ def plan_path(
     side_cols = np.where((cols == _BLUE) | (cols == _YELLOW), cols, _UNKNOWN)
     reasons: list[str] = []
     best: PlannedPath | None = None
-    lane = delaunay_centerline(cones, side_cols, pos, yaw, p.horizon_m, p.centerline)
+    # a cone the camera gave no colour beside the plan the car is on takes the side it lies on there: the
+    # colour-aware lane keeps its corner cones (on thin, without one it cut the corner over it and ended there).
+    # Orange cones are left out: they stand at zone and timekeeping lines, often off the lane's edges
+    lane_cols = _sides_from(cones, cols, side_cols, prev) if prev is not None else side_cols
+    lane = delaunay_centerline(cones, lane_cols, pos, yaw, p.horizon_m, p.centerline)
     if lane.ok:
         res = _finish(lane, cones, pos, yaw, p, prev, v0)
         if res.valid and res.length_m >= 0.6 * reach:
@@ -195,6 +201,22 @@ def plan_path(
     if best is not None:
         return best
     return _invalid("; ".join(reasons), "boundary")
+
+
+def _sides_from(cones: np.ndarray, cols: np.ndarray, side_cols: np.ndarray, prev: np.ndarray) -> np.ndarray:
+    """``side_cols`` with each cone of colour UNKNOWN in ``cols`` that lies beside ``prev`` (projecting inside
+    it, within :data:`_SIDE_BAND_M` of it) coloured for its side: BLUE on the left, YELLOW on the right."""
+    unknown = np.flatnonzero(cols == _UNKNOWN)
+    if len(unknown) == 0 or len(prev) < 2:
+        return side_cols
+    s, lat = signed_offsets(cones[unknown], prev)
+    length = float(arc_length(prev)[-1])
+    beside = (s > 0.0) & (s < length) & (np.abs(lat) >= _SIDE_BAND_M[0]) & (np.abs(lat) <= _SIDE_BAND_M[1])
+    if not beside.any():
+        return side_cols
+    out = side_cols.copy()
+    out[unknown[beside]] = np.where(lat[beside] > 0.0, _BLUE, _YELLOW)
+    return out
 
 
 def _departure(xy: np.ndarray, pos: np.ndarray, prev: np.ndarray) -> float:

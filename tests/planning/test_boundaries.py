@@ -113,10 +113,44 @@ def test_a_colour_free_lane_that_leaves_the_path_the_car_is_on_is_held_back():
     straight = np.column_stack([np.linspace(-1.0, 30.0, 40), np.zeros(40)])
     assert plan_path(cones, colors, np.zeros(2), 0.0).valid
     kept = plan_path(cones, colors, np.zeros(2), 0.0, previous=straight)
-    assert kept.valid and kept.kind == "boundary" and not kept.departs
+    # (beside the straight plan the cones take its sides, and the colour-aware lane finds the lane too)
+    assert kept.valid and not kept.departs
     # the car is on a path that turns left (a hairpin it saw a moment ago): one frame's straight lane that
     # leaves it by metres is not taken; the result says why, and that the previous path is the one to keep
     turning = _arc_left(8.0, 20.0)
     held = plan_path(cones, colors, np.zeros(2), 0.0, previous=turning)
     assert not held.valid and held.departs
     assert "leaves the previous path" in held.reason
+
+
+def test_an_uncoloured_cone_beside_the_path_the_car_is_on_keeps_the_colour_aware_lane_through_the_bend():
+    """Found on thin with full perception: the camera left the inner corner cone of a bend uncoloured, the
+    colour-aware lane cut the corner over it and ended there (`1 cone(s) on the lane`), the colour-free lane
+    had too few cones, and the car, slowed to a crawl, met the bend past its turn-in. Beside the plan the car
+    is on, the cone is on that plan's inside: the lane keeps it as its corner cone."""
+    import math
+
+    from autonomy.planning.geometry import arc_length
+    from tests.planning.test_local_line import bend
+
+    r_c, theta = 6.0, 1.6
+    c, cones, colors = bend(theta, r_c, 3.5, 3.0)
+    s = arc_length(c)
+    apex = c[np.argmin(np.abs(s - (20.0 + 0.5 * r_c * theta)))]
+    blue = np.flatnonzero(colors == BLUE)
+    colors = colors.copy()
+    colors[blue[np.argmin(np.hypot(*(cones[blue] - apex).T))]] = UNKNOWN
+    i_car = int(np.argmin(np.abs(s - 14.0)))
+    car = c[i_car]
+    yaw = math.atan2(*(c[i_car + 1] - c[i_car])[::-1])
+    previous = c[(s > s[i_car] - 1.0) & (s < s[i_car] + 12.0)]
+
+    def turned(xy: np.ndarray) -> float:
+        return float(np.unwrap(np.arctan2(*np.diff(xy, axis=0).T[::-1]))[-1] - yaw)
+
+    alone = plan_path(cones, colors, car, yaw)  # no plan to go by: the lane ends at the uncoloured cone
+    assert alone.valid and alone.kind == "centerline" and turned(alone.xy) < 0.7
+    kept = plan_path(cones, colors, car, yaw, previous=previous)
+    assert kept.valid and kept.kind == "centerline"
+    assert turned(kept.xy) > 0.9 * theta and kept.length_m > 30.0
+    assert float(np.min(point_distances(cones, kept.xy))) > 1.2
