@@ -169,17 +169,21 @@ class PathFollower:
             vp, v, state.ax, p.front_max_utilisation, rear_slip, (0.8, 0.95), *self._shares
         )
         lo, hi = front_slip_window(vp, v, state.vy, state.yaw_rate, slip_max)
+        at_lock = abs(steer) >= vp.max_steer_rad - 1e-3
         clipped = steer - hi if steer > hi else (lo - steer if steer < lo else 0.0)
         steer = max(lo, min(hi, steer))
         if (
             path.kind != "raceline"
-            and clipped > 0.02
             and abs(cp.lateral) > p.understeer_lift_m
-            and abs(v * state.yaw_rate) > _UNDERSTEER_MIN_GRIP_SHARE * vp.tyre.mu * 9.81
             and v_ref > v
+            and (
+                at_lock
+                or (clipped > 0.02 and abs(v * state.yaw_rate) > _UNDERSTEER_MIN_GRIP_SHARE * vp.tyre.mu * 9.81)
+            )
         ):
             # understeer: the car corners hard and is off the path with the steering it needs past the front
-            # tyres' window; more speed needs more lateral force and takes load off the front axle
+            # tyres' window (more speed needs more lateral force and takes load off the front axle), or past
+            # the steering lock (the car cannot turn tighter, more speed only widens its circle)
             v_ref, a_ref = v, 0.0
             self.understeer_lifts += 1
         ax_load = self._load_transfer(state.ax, dt)

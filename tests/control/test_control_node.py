@@ -235,3 +235,18 @@ def test_understeering_car_off_a_local_path_gets_no_more_speed(kind: str):
     rt2.bus.publish(topics.AS_STATUS, msgs.ASStatus(0.0, ASState.DRIVING, None, EBSState.ARMED))
     node2.step(0.0)
     assert rt2.bus.latest(topics.CMD).target_speed_mps == pytest.approx(12.0)
+
+
+def test_car_off_a_local_path_at_the_steering_lock_gets_no_more_speed():
+    """Found on thin with full perception: past a bend's turn-in, 0.3-0.9 m off the new path and at full lock,
+    the car sped up from 2.7 to 6.9 m/s for the path's profile and its circle widened into the outside cones.
+    At the lock the car cannot turn tighter: the target is held at its speed, however little it corners."""
+    rt, node = make()
+    # 1.5 m right of the path, heading away from it: pursuit asks for more than the lock
+    rt.bus.publish(topics.POSE, msgs.VehicleState(0.0, 0.0, -1.5, -0.8, 3.0, yaw_rate=0.0))
+    rt.bus.publish(topics.PATH, straight_path(0.0, speed=12.0))
+    rt.bus.publish(topics.AS_STATUS, msgs.ASStatus(0.0, ASState.DRIVING, None, EBSState.ARMED))
+    node.step(0.0)
+    cmd = rt.bus.latest(topics.CMD)
+    assert cmd.target_speed_mps == pytest.approx(3.0)
+    assert node.follower.understeer_lifts == 1
