@@ -109,7 +109,8 @@ def plan_path(
         heading: car yaw [rad] in the cones' frame.
         params: planner settings (defaults if None).
         previous: (P, 2) the path planned last time, in the same frame, or None. Where the path leaves the
-            centre to stay drivable (a hairpin) it continues this one from the car on.
+            centre to stay drivable (a hairpin) it continues this one from the car on; an UNKNOWN cone 0.9-3 m
+            beside it counts as a cone of that side for the colour-aware lane.
         speed_mps: the car's speed; such a path swerves no harder than the car can at the speed it can have.
 
     Returns:
