@@ -205,10 +205,11 @@ def plan_path(
 
 
 def _sides_from(cones: np.ndarray, cols: np.ndarray, side_cols: np.ndarray, prev: np.ndarray) -> np.ndarray:
-    """``side_cols`` with each cone of colour UNKNOWN in ``cols`` that lies beside ``prev`` (projecting inside
-    it, within :data:`_SIDE_BAND_M` of it) coloured for its side: BLUE on the left, YELLOW on the right."""
+    """``side_cols`` with each cone of colour UNKNOWN in ``cols`` that lies beside ``prev`` (two points or more,
+    as :func:`_previous` gives it), projecting inside it and within :data:`_SIDE_BAND_M` of it, coloured for
+    its side: BLUE on the left, YELLOW on the right."""
     unknown = np.flatnonzero(cols == _UNKNOWN)
-    if len(unknown) == 0 or len(prev) < 2:
+    if len(unknown) == 0:
         return side_cols
     s, lat = signed_offsets(cones[unknown], prev)
     length = float(arc_length(prev)[-1])
