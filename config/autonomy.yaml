@@ -32,7 +32,7 @@ planning:
     turn_weight: 2.0, width_weight: 1.0, color_weight: 1.5, max_virtual: 3, min_real_fraction: 0.5, first_cone_max_m: 8.0}
   raceline: {ds_m: 1.0, margin_m: 0.5, iterations: 12, max_step_m: 0.8, grip_scale: 0.85}
   speed: {accel_mps2: 8.0, ds_m: 0.5, exit_hold_m: 3.0}
-  memory: {assoc_radius_m: 1.0, max_cones: 2000, min_hits: 2}
+  memory: {assoc_radius_m: 1.0, max_cones: 2000, min_hits: 2, recent_s: 0.25, recent_min_hits: 3}
 control:
   rate_hz: 50.0
   pure_pursuit: {lookahead_min_m: 2.5, lookahead_gain_s: 0.35, lookahead_max_m: 4.5, curve_offset_m: 0.25, lookahead_floor_m: 2.5}

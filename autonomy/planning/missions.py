@@ -319,7 +319,13 @@ class MissionLogic(abc.ABC):
         else:
             self._fail_reason = res.reason
             return None
-        return _Plan(res.xy, res.curvature, res.left, res.right, kind=res.kind, v_cap=v_cap, v_end=0.0)
+        # the path ends where the lane is known to go on (through uncoloured cones): the car need only be able to
+        # stop within the known lane
+        beyond = max(res.lane_m - res.length_m, 0.0)
+        v_end = math.sqrt(2.0 * self.pp.decel_mps2 * beyond)
+        if res.lane_curvature_1pm > 0.0:
+            v_end = min(v_end, math.sqrt(self.pp.lateral_accel_mps2 / res.lane_curvature_1pm))
+        return _Plan(res.xy, res.curvature, res.left, res.right, kind=res.kind, v_cap=v_cap, v_end=v_end)
 
     def _fallback(self, inp: MissionInput) -> _Plan | None:
         """The last safe path, to stop on."""

@@ -14,6 +14,7 @@ import math
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from autonomy import msgs, topics
 from autonomy.clock import WallClock
@@ -94,6 +95,27 @@ class PlanningNode(Node):
         self.logic.pp = params
         self.memory.params = params.memory
 
+    def _with_recent(
+        self, map_xy: np.ndarray, map_colors: np.ndarray, since: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The SLAM map plus the remembered cones seen since ``since`` that no map cone lies near.
+
+        SLAM takes a cone into its map after a few sightings in keyframes, so the map ends several metres short
+        of what the sensors see ahead; the planner's lane, and with it the speed the car can stop from, would
+        end there. Only cones seen ``memory.recent_min_hits`` times join: with the cones seen twice, fsds_default
+        with full perception lost its lane at the last turn ("too sharp", "cone on the lane") and the car ran
+        wide there; with three sightings it did not.
+        """
+        mp = self.params.memory
+        xy, cols = self.memory.cones(seen_since=since, min_hits=max(mp.recent_min_hits, mp.min_hits))
+        if len(xy) == 0 or len(map_xy) == 0:
+            return map_xy, map_colors
+        d, _ = cKDTree(map_xy).query(xy, distance_upper_bound=mp.assoc_radius_m)
+        new = ~np.isfinite(d)
+        if not new.any():
+            return map_xy, map_colors
+        return np.vstack([map_xy, xy[new]]), np.concatenate([map_colors.astype(np.int8), cols[new]])
+
     def step(self, now: float) -> None:
         bus = self.bus
         p = self.params
@@ -101,7 +123,7 @@ class PlanningNode(Node):
         det = bus.latest(topics.CONES)
         if det is not None and pose is not None and det.stamp != self._cones_stamp and len(det) > 0:
             self._cones_stamp = det.stamp
-            self.memory.add(cones_to_map(det, pose), det.colors, det.color_prob)
+            self.memory.add(cones_to_map(det, pose), det.colors, det.color_prob, det.stamp)
         if pose is None or not pose.valid or not all(map(math.isfinite, (pose.x, pose.y, pose.yaw, pose.vx))):
             return
         cmap = bus.fresh(topics.MAP, now, p.map_max_age_s)
@@ -109,6 +131,10 @@ class PlanningNode(Node):
             cones_xy = np.asarray(cmap.xy, dtype=float)
             colors = np.asarray(cmap.colors)
             closed, map_laps = bool(cmap.closed), int(cmap.laps)
+            seen = self._cones_stamp
+            if not closed and p.memory.recent_s > 0.0 and seen is not None and now - seen <= p.map_max_age_s:
+                # the cones of the last detection frames (recent_s before the latest one) the map lacks
+                cones_xy, colors = self._with_recent(cones_xy, colors, seen - p.memory.recent_s)
         else:
             cones_xy, colors = self.memory.cones()
             closed, map_laps = False, None

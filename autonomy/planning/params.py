@@ -136,6 +136,14 @@ class MemoryParams(Params):
     assoc_radius_m: float = param(1.0, 0.1, 5.0, "m", "a detection nearer than this updates a cone")
     max_cones: int = param(2000, 10, 100000, "", "memory size (oldest dropped first)")
     min_hits: int = param(2, 1, 20, "", "detections before a remembered cone is used")
+    recent_s: float = param(
+        0.25,
+        0.0,
+        5.0,
+        "s",
+        "remembered cones seen this recently that the unclosed SLAM map lacks join it for planning",
+    )
+    recent_min_hits: int = param(3, 1, 20, "", "sightings before such a cone joins the map for planning")
 
 
 class PlanningParams(Params):

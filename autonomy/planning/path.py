@@ -12,6 +12,7 @@ Bad input never raises: the result has ``valid`` false and a ``reason``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -34,6 +35,7 @@ _DEPART_REACH_M = 10.0  # a fallback path is compared with the previous plan ove
 _DEPART_LIMIT_M = 1.0  # the only path found leaves the previous plan by more than this: keep that plan
 _SIDE_BAND_M = (0.9, 3.0)  # a cone without a side colour this far left or right of the previous plan is on
 # that side (for the colour-aware lane)
+_EXTEND_AGREE_M = 0.3  # a colour-aware path is extended only where the longer one stays this close to it
 _SWITCH_LIMIT_M = 0.4  # a longer colour-free path that leaves the previous plan by more than this (and more
 # than the colour-aware path does) is not taken for its length alone
 
@@ -57,6 +59,10 @@ class PlannedPath:
         kind: "centerline" (colour-aware) or "boundary" (colour-free).
         departs: not valid because the only path found leaves ``previous`` (the plan the car is on) by more
             than ``_DEPART_LIMIT_M`` within ``_DEPART_REACH_M``: keep the previous plan for now.
+        lane_m: length [m] of the lane known from the path's start: more than :attr:`length_m` where the lane
+            goes on through uncoloured cones beyond the colours (a car on the path can stop within it); 0 when
+            no more than the path is known.
+        lane_curvature_1pm: the sharpest curvature [1/m] of that known lane beyond the path's end (0 if none).
     """
 
     xy: np.ndarray = field(default_factory=_e2)
@@ -67,6 +73,8 @@ class PlannedPath:
     reason: str = ""
     kind: str = "centerline"
     departs: bool = False
+    lane_m: float = 0.0
+    lane_curvature_1pm: float = 0.0
 
     @property
     def length_m(self) -> float:
@@ -164,6 +172,10 @@ def plan_path(
     lane = delaunay_centerline(cones, lane_cols, pos, yaw, p.horizon_m, p.centerline)
     if lane.ok:
         res = _finish(lane, cones, pos, yaw, p, prev, v0)
+        if res.valid and _grey_beyond(res.xy, cones, lane_cols, p.boundaries.max_gap_m):
+            # the lane ends where the camera's colours end, short of the cones the car sees: how far it goes on
+            # through the uncoloured cones beyond (the car need only stop within the known lane)
+            res = _extended(res, cones, lane_cols, pos, yaw, p, prev, v0)
         if res.valid and res.length_m >= 0.6 * reach:
             return res
         if res.valid:
@@ -219,6 +231,67 @@ def _sides_from(cones: np.ndarray, cols: np.ndarray, side_cols: np.ndarray, prev
     out = side_cols.copy()
     out[unknown[beside]] = np.where(lat[beside] > 0.0, _BLUE, _YELLOW)
     return out
+
+
+def _grey_beyond(xy: np.ndarray, cones: np.ndarray, cols: np.ndarray, gap_m: float) -> bool:
+    """An uncoloured cone lies ahead of the path's end (beyond the normal to its last segment), within
+    ``gap_m`` of it: the lane may go on where the colours stop."""
+    grey = cols == _UNKNOWN
+    if not grey.any() or len(xy) < 2:
+        return False
+    t = xy[-1] - xy[-2]
+    rel = cones[grey] - xy[-1]
+    ahead = rel @ t > 0.0
+    return bool(np.any(ahead & (np.einsum("ij,ij->i", rel, rel) < gap_m * gap_m)))
+
+
+def _extended(
+    res: PlannedPath,
+    cones: np.ndarray,
+    lane_cols: np.ndarray,
+    pos: np.ndarray,
+    yaw: float,
+    p: PlanningParams,
+    prev: np.ndarray | None,
+    v0: float,
+) -> PlannedPath:
+    """``res`` with ``lane_m`` and ``lane_curvature_1pm`` of the colour-aware lane continued through the
+    uncoloured cones beyond its end (``res`` unchanged where it does not go on).
+
+    The colour-free boundary planner sorts the cones, coloured and uncoloured, into left and right; where it
+    puts no coloured cone on the side its colour contradicts, each uncoloured cone it used takes its side's
+    colour (BLUE left, YELLOW right) and the colour-aware lane is found again. It counts when it is longer,
+    valid (the checks of every path), and within ``_EXTEND_AGREE_M`` of ``res`` along all of ``res``. The path
+    itself stays ``res``: the line through a turn only half seen (its colours and the far side's cones still
+    missing) is drawn once the colours are there; measured on the autocross layouts, driving the continued
+    line at once put the car wide at S-bends and hairpins and it hit cones there.
+    """
+    unknown = lane_cols == _UNKNOWN
+    if not unknown.any():
+        return res
+    lane_b = grow_boundaries(cones, lane_cols, pos, yaw, p.horizon_m, p.boundaries)
+    if not lane_b.ok or len(lane_b.used_side) != len(lane_b.used):
+        return res
+    used, side = lane_b.used, lane_b.used_side
+    col = lane_cols[used]
+    if np.any((col == _BLUE) & (side < 0)) or np.any((col == _YELLOW) & (side > 0)):
+        return res
+    grey = unknown[used]
+    if not grey.any():
+        return res
+    cols2 = lane_cols.copy()
+    cols2[used[grey]] = np.where(side[grey] > 0, _BLUE, _YELLOW)
+    lane2 = delaunay_centerline(cones, cols2, pos, yaw, p.horizon_m, p.centerline)
+    if not lane2.ok:
+        return res
+    res2 = _finish(lane2, cones, pos, yaw, p, prev, v0)
+    if not res2.valid or res2.length_m < res.length_m + 1.0:
+        return res
+    if float(np.max(point_distances(res.xy, res2.xy))) > _EXTEND_AGREE_M:
+        return res
+    beyond = arc_length(res2.xy) > res.length_m
+    k_beyond = float(np.max(np.abs(res2.curvature[beyond]))) if beyond.any() else 0.0
+    return dataclasses.replace(res, lane_m=res2.length_m, lane_curvature_1pm=k_beyond)
 
 
 def _departure(xy: np.ndarray, pos: np.ndarray, prev: np.ndarray) -> float:

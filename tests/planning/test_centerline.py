@@ -166,3 +166,37 @@ def test_real_track_full_map_and_misclassified_cones():
             near = res.xy[np.hypot(*(res.xy - c[i]).T) < 10.0]
             good += float(np.max(point_distances(near, c, closed=True))) < 0.5
     assert good >= 0.9 * n
+
+
+@pytest.mark.parametrize("radius_m", [15.0, 12.0])
+def test_lane_continues_through_the_uncoloured_cones_beyond_the_colour_range(radius_m: float):
+    # the camera colours the cones out to ~12 m, the LiDAR sees them out to 20 m
+    cones, colors = arc_lane(radius_m, sweep_rad=1.6)
+    keep = view(cones, np.zeros(2), 0.0)
+    cones, colors = cones[keep], colors[keep].copy()
+    far = np.hypot(cones[:, 0], cones[:, 1]) > 12.0
+    colors[far] = int(ConeColor.UNKNOWN)
+    coloured_only = plan_path(cones[~far], colors[~far], np.zeros(2), 0.0)
+    res = plan_path(cones, colors, np.zeros(2), 0.0)
+    assert coloured_only.valid and res.valid, (coloured_only.reason, res.reason)
+    # the path is the coloured lane's; the lane known beyond it goes on along the arc
+    assert res.kind == "centerline" and coloured_only.lane_m == 0.0
+    assert abs(res.length_m - coloured_only.length_m) < 0.5
+    assert res.lane_m > res.length_m + 5.0
+    assert abs(res.lane_curvature_1pm - 1.0 / radius_m) < 0.3 / radius_m
+    r = np.hypot(res.xy[:, 0], res.xy[:, 1] - radius_m)
+    assert np.max(np.abs(r - radius_m)) < 0.3
+
+
+def test_uncoloured_cones_across_the_lane_end_it():
+    # the lane runs into a wall of uncoloured cones across it: the path ends before the wall
+    cones, colors = straight_lane(length_m=14.0)
+    wall = np.column_stack([np.full(9, 16.0), np.linspace(-4.0, 4.0, 9)])
+    beyond = np.column_stack([np.full(5, 22.0), np.linspace(-4.0, 4.0, 5)])
+    res0 = plan_path(cones, colors, np.zeros(2), 0.0)
+    cones2 = np.vstack([cones, wall, beyond])
+    colors2 = np.concatenate([colors, np.full(len(wall) + len(beyond), int(ConeColor.UNKNOWN))])
+    res = plan_path(cones2, colors2, np.zeros(2), 0.0)
+    assert res0.valid and res.valid
+    assert res.xy[-1, 0] < 16.0 - 1.0 and res.lane_m < 16.0 - 1.0 + 1.0  # from 1 m behind the car
+    assert np.min(point_distances(cones2, res.xy)) > 0.85

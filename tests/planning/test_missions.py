@@ -421,3 +421,31 @@ def test_a_lane_that_leaves_the_path_is_held_back_a_few_cycles_then_taken():
     # a lane that agrees with the path resets the count
     logic._last_safe = new
     assert logic._local(inp, 10.0) is not None and logic._departs == 0
+
+
+def test_exploration_speed_counts_the_lane_known_beyond_the_colours():
+    # a straight: cones coloured out to 12 m, uncoloured out to 20 m (beyond the camera's colour range)
+    x = np.arange(-6.0, 20.0, 4.0)
+    cones = np.vstack(
+        [np.column_stack([x, np.full(len(x), 1.75)]), np.column_stack([x + 2.0, np.full(len(x), -1.75)])]
+    )
+    colors = np.array([ConeColor.BLUE] * len(x) + [ConeColor.YELLOW] * len(x), np.int8)
+    grey = colors.copy()
+    grey[cones[:, 0] > 12.0] = ConeColor.UNKNOWN
+
+    def end_speed(cols: np.ndarray, keep: np.ndarray) -> tuple[float, float, float]:
+        logic = make_mission(Mission.AUTOCROSS, MissionParams(), PlanningParams(), VP)
+        out = logic.update(
+            MissionInput(0.0, 0.0, 0.0, 0.0, 10.0, cones[keep], cols[keep], as_state=ASState.DRIVING)
+        )
+        assert out.valid, out.reason
+        s = arc_length(out.xy)
+        return float(out.speed[-1]), float(np.interp(s[-1] - 4.0, s, out.speed)), float(s[-1])
+
+    v_end, v_ahead, length = end_speed(grey, np.ones(len(cones), bool))
+    v_end0, v_ahead0, length0 = end_speed(colors, cones[:, 0] <= 12.0)  # nothing seen beyond the colours
+    assert abs(length - length0) < 0.5  # the same path
+    assert (
+        v_end0 == 0.0 and v_end > 5.0
+    )  # it may end at the speed the car can stop from within the known lane
+    assert v_ahead > v_ahead0 + 1.0  # and it need not slow down for the end of the coloured lane

@@ -267,3 +267,51 @@ async def test_closed_loop_on_fsg(mission: Mission, controller: str, laps: int |
     )
     assert clear.min() > 0.8
     assert tr[-1, 3] < 0.1
+
+
+def test_memory_reports_the_cones_seen_since_a_time():
+    from autonomy.planning.memory import ConeMemory
+
+    mem = ConeMemory()
+    a = np.array([[1.0, 2.0], [5.0, 2.0]])
+    mem.add(a, np.array([BLUE, BLUE]), stamp=0.0)
+    mem.add(a, np.array([BLUE, BLUE]), stamp=0.1)
+    mem.add(a[1:] + 0.1, np.array([BLUE]), stamp=0.5)  # only the second cone seen again
+    xy, _ = mem.cones(seen_since=0.3)
+    assert len(mem.cones()[0]) == 2 and len(xy) == 1 and abs(xy[0, 0] - 5.03) < 0.01
+
+
+def test_cones_seen_beyond_the_slam_map_join_it_for_planning():
+    # SLAM has the cones out to 10 m, the sensor sees them out to 20 m: the path goes beyond the map's end
+    rt, node = make()
+    c, col = lane_cones()
+    inmap = c[:, 0] <= 10.0
+    rt.bus.publish(
+        topics.MAP,
+        msgs.ConeMap(
+            0.0, c[inmap], col[inmap], np.arange(int(inmap.sum()), dtype=np.int32), np.zeros((0, 2, 2))
+        ),
+    )
+    for k in range(3):
+        feed(rt, 0.1 * k)
+        node.step(0.1 * k)
+    path = rt.bus.latest(topics.PATH)
+    assert path.valid and path.xy[-1, 0] > 14.0
+    # a closed map is the whole track: nothing joins it
+    rt2, node2 = make()
+    rt2.bus.publish(
+        topics.MAP,
+        msgs.ConeMap(
+            0.0,
+            c[inmap],
+            col[inmap],
+            np.arange(int(inmap.sum()), dtype=np.int32),
+            np.zeros((0, 2, 2)),
+            closed=True,
+        ),
+    )
+    for k in range(3):
+        feed(rt2, 0.1 * k)
+        node2.step(0.1 * k)
+    p2 = rt2.bus.latest(topics.PATH)
+    assert p2.valid and p2.xy[-1, 0] < 11.0
