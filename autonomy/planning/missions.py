@@ -80,6 +80,9 @@ class MissionInput:
         map_closed: the SLAM map is closed (loop closure done).
         map_laps: laps the map counted, None when no map counts laps.
         as_state: the AS state (None: unknown, treated as not driving).
+        seen_xy: (K, 2) cones the sensors saw just now that ``cones_xy`` (the SLAM map) lacks yet [m];
+            seen_colors: (K,) their colours. They only tell how far the lane is known ahead (the exploration
+            speed), not where the path goes.
     """
 
     stamp: float
@@ -92,6 +95,8 @@ class MissionInput:
     map_closed: bool = False
     map_laps: int | None = None
     as_state: ASState | None = None
+    seen_xy: np.ndarray = field(default_factory=_e2)
+    seen_colors: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
 
     @property
     def driving(self) -> bool:
@@ -305,6 +310,8 @@ class MissionLogic(abc.ABC):
                 self.pp,
                 previous=prev,
                 speed_mps=max(inp.v_mps, 0.0),
+                seen_xy=inp.seen_xy,
+                seen_colors=inp.seen_colors,
             )
 
         res = plan(previous)
@@ -417,7 +424,13 @@ class MissionLogic(abc.ABC):
             ss[-1] = max(min(ss[-1], stop_s), ss[-2] + 1e-3)
         kappa = plan.curvature
         if plan.budgets:
-            kappa = _exit_hold(kappa, self.pp.speed.exit_hold_m, self.pp.speed.ds_m)
+            held = _exit_hold(kappa, self.pp.speed.exit_hold_m, self.pp.speed.ds_m)
+            share = self.pp.speed.steer_rate_share
+            if share > 0.0:
+                # through an S-bend the car must swing its steering across as fast as the path's curvature changes
+                rate_k = _steer_rate_curvature(kappa, s, self.vp, share, self.pp.lateral_accel_mps2)
+                held = np.maximum(held, rate_k)
+            kappa = held
         kappa = kappa[i0 : i_end + 1]
         v_start = None if plan.v_start_free else max(inp.v_mps, 0.0)
         v = speed_profile(ss, kappa, limits, v_start=v_start, v_end=v_end)
@@ -427,6 +440,32 @@ class MissionLogic(abc.ABC):
         out[i0 : i_end + 1] = v
         out[:i0] = v[0]
         return out
+
+
+def _steer_rate_curvature(
+    kappa: np.ndarray, s: np.ndarray, vehicle: VehicleParams, share: float, a_lat: float
+) -> np.ndarray:
+    """Per station, the curvature whose speed under the lateral budget, ``sqrt(a_lat / k)``, is the fastest at
+    which the car changes its curvature as the path does: ``v |dkappa/ds| <= share * steer_rate / wheelbase``
+    (``kappa ~ steer / wheelbase``; the rest of the steering rate is left for correcting the car's errors).
+
+    Measured: without it the car left its path by up to 0.44 m while the steering swept across an S-bend
+    (FSE23, seed 2, at 9 m/s) and on FSS19 (full perception, seed 0) hit the outside cone of one, with share
+    0.7 too; with 0.5 no autocross layout hit a cone (seeds 0-2 ideal, seed 0 full perception).
+
+    Args:
+        kappa: (M,) signed curvature [1/m] at arc lengths ``s`` (M,) [m]; vehicle: steering rate and wheelbase;
+        share: the share of the steering rate; a_lat: the lateral acceleration budget [m/s^2].
+
+    Returns:
+        (M,) curvature [1/m], >= 0.
+    """
+    k = np.asarray(kappa, dtype=float)
+    if len(k) < 3:
+        return np.zeros(len(k))
+    dk = np.abs(np.gradient(k, s))
+    rate = share * vehicle.max_steer_rate_radps / vehicle.wheelbase_m
+    return a_lat * (dk / rate) ** 2
 
 
 def _exit_hold(kappa: np.ndarray, hold_m: float, ds_m: float) -> np.ndarray:

@@ -95,26 +95,24 @@ class PlanningNode(Node):
         self.logic.pp = params
         self.memory.params = params.memory
 
-    def _with_recent(
-        self, map_xy: np.ndarray, map_colors: np.ndarray, since: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The SLAM map plus the remembered cones seen since ``since`` that no map cone lies near.
+    def _recent_beyond(self, map_xy: np.ndarray, since: float) -> tuple[np.ndarray, np.ndarray]:
+        """The remembered cones seen since ``since`` (``memory.recent_min_hits`` times or more) that no cone of
+        the SLAM map lies near.
 
         SLAM takes a cone into its map after a few sightings in keyframes, so the map ends several metres short
-        of what the sensors see ahead; the planner's lane, and with it the speed the car can stop from, would
-        end there. Only cones seen ``memory.recent_min_hits`` times join: with the cones seen twice, fsds_default
-        with full perception lost its lane at the last turn ("too sharp", "cone on the lane") and the car ran
-        wide there; with three sightings it did not.
+        of what the sensors see ahead; the lane the planner knows, and with it the speed the car can stop from,
+        would end there. These cones only extend the known lane (:func:`autonomy.planning.plan_path`'s
+        ``seen_xy``): with full perception, merged into the map they moved the path itself (FSS19, seed 0: a
+        cone hit at an S-bend that the map alone drives clean), and with two sightings instead of three
+        fsds_default lost its lane at the last turn.
         """
         mp = self.params.memory
         xy, cols = self.memory.cones(seen_since=since, min_hits=max(mp.recent_min_hits, mp.min_hits))
         if len(xy) == 0 or len(map_xy) == 0:
-            return map_xy, map_colors
+            return xy, cols
         d, _ = cKDTree(map_xy).query(xy, distance_upper_bound=mp.assoc_radius_m)
         new = ~np.isfinite(d)
-        if not new.any():
-            return map_xy, map_colors
-        return np.vstack([map_xy, xy[new]]), np.concatenate([map_colors.astype(np.int8), cols[new]])
+        return xy[new], cols[new]
 
     def step(self, now: float) -> None:
         bus = self.bus
@@ -127,6 +125,7 @@ class PlanningNode(Node):
         if pose is None or not pose.valid or not all(map(math.isfinite, (pose.x, pose.y, pose.yaw, pose.vx))):
             return
         cmap = bus.fresh(topics.MAP, now, p.map_max_age_s)
+        seen_xy, seen_colors = np.zeros((0, 2)), np.zeros(0, np.int8)
         if cmap is not None and len(cmap.xy) >= 4:
             cones_xy = np.asarray(cmap.xy, dtype=float)
             colors = np.asarray(cmap.colors)
@@ -134,7 +133,7 @@ class PlanningNode(Node):
             seen = self._cones_stamp
             if not closed and p.memory.recent_s > 0.0 and seen is not None and now - seen <= p.map_max_age_s:
                 # the cones of the last detection frames (recent_s before the latest one) the map lacks
-                cones_xy, colors = self._with_recent(cones_xy, colors, seen - p.memory.recent_s)
+                seen_xy, seen_colors = self._recent_beyond(cones_xy, seen - p.memory.recent_s)
         else:
             cones_xy, colors = self.memory.cones()
             closed, map_laps = False, None
@@ -152,6 +151,8 @@ class PlanningNode(Node):
                 map_closed=closed,
                 map_laps=map_laps,
                 as_state=state,
+                seen_xy=seen_xy,
+                seen_colors=seen_colors,
             )
         )
         self.last_output = out

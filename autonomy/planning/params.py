@@ -128,6 +128,14 @@ class SpeedParams(Params):
     exit_hold_m: float = param(
         3.0, 0.0, 20.0, "m", "a turn's curvature limits the speed this far past its end", tunable=True
     )
+    steer_rate_share: float = param(
+        0.5,
+        0.0,
+        1.0,
+        "",
+        "share of the steering rate a local path's curvature change may take at speed (0: no such limit)",
+        tunable=True,
+    )
 
 
 class MemoryParams(Params):

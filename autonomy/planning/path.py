@@ -107,6 +107,8 @@ def plan_path(
     params: PlanningParams | None = None,
     previous: np.ndarray | None = None,
     speed_mps: float = 0.0,
+    seen_xy: np.ndarray | None = None,
+    seen_colors: np.ndarray | None = None,
 ) -> PlannedPath:
     """Plan the centre path ahead of the car from the cones around it.
 
@@ -120,6 +122,8 @@ def plan_path(
             centre to stay drivable (a hairpin) it continues this one from the car on; an UNKNOWN cone 0.9-3 m
             beside it counts as a cone of that side for the colour-aware lane.
         speed_mps: the car's speed; such a path swerves no harder than the car can at the speed it can have.
+        seen_xy, seen_colors: (K, 2) / (K,) more cones, seen but not yet mapped (a SLAM map ends short of what
+            the sensors see): they count for ``lane_m`` only, not for the path (ignored if malformed).
 
     Returns:
         A :class:`PlannedPath` in the frame of the input. ``valid`` is false (with ``reason``) for fewer than
@@ -172,10 +176,14 @@ def plan_path(
     lane = delaunay_centerline(cones, lane_cols, pos, yaw, p.horizon_m, p.centerline)
     if lane.ok:
         res = _finish(lane, cones, pos, yaw, p, prev, v0)
-        if res.valid and _grey_beyond(res.xy, cones, lane_cols, p.boundaries.max_gap_m):
+        if res.valid:
             # the lane ends where the camera's colours end, short of the cones the car sees: how far it goes on
             # through the uncoloured cones beyond (the car need only stop within the known lane)
-            res = _extended(res, cones, lane_cols, pos, yaw, p, prev, v0)
+            ext_cones, ext_cols = _with_seen(cones, lane_cols, seen_xy, seen_colors, pos, p.crop_radius_m)
+            more = ext_cols == _UNKNOWN
+            more[len(cones) :] = True
+            if _more_beyond(res.xy, ext_cones, more, p.boundaries.max_gap_m):
+                res = _extended(res, ext_cones, ext_cols, pos, yaw, p, prev, v0)
         if res.valid and res.length_m >= 0.6 * reach:
             return res
         if res.valid:
@@ -233,14 +241,39 @@ def _sides_from(cones: np.ndarray, cols: np.ndarray, side_cols: np.ndarray, prev
     return out
 
 
-def _grey_beyond(xy: np.ndarray, cones: np.ndarray, cols: np.ndarray, gap_m: float) -> bool:
-    """An uncoloured cone lies ahead of the path's end (beyond the normal to its last segment), within
-    ``gap_m`` of it: the lane may go on where the colours stop."""
-    grey = cols == _UNKNOWN
-    if not grey.any() or len(xy) < 2:
+def _with_seen(
+    cones: np.ndarray,
+    cols: np.ndarray,
+    seen_xy: np.ndarray | None,
+    seen_colors: np.ndarray | None,
+    pos: np.ndarray,
+    radius_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``cones`` and ``cols`` plus the finite seen cones within ``radius_m`` of the car (their orange and other
+    non-side colours as UNKNOWN); the inputs alone when there are none or they are malformed."""
+    if seen_xy is None or seen_colors is None:
+        return cones, cols
+    try:
+        xy = np.asarray(seen_xy, dtype=float)
+        sc = np.asarray(seen_colors).astype(np.int64, copy=False)
+    except (TypeError, ValueError):
+        return cones, cols
+    if xy.ndim != 2 or xy.shape[1] != 2 or sc.shape != (len(xy),) or len(xy) == 0:
+        return cones, cols
+    ok = np.isfinite(xy).all(axis=1) & (np.einsum("ij,ij->i", xy - pos, xy - pos) <= radius_m**2)
+    if not ok.any():
+        return cones, cols
+    sc = np.where((sc[ok] == _BLUE) | (sc[ok] == _YELLOW), sc[ok], _UNKNOWN)
+    return np.vstack([cones, xy[ok]]), np.concatenate([cols, sc])
+
+
+def _more_beyond(xy: np.ndarray, cones: np.ndarray, more: np.ndarray, gap_m: float) -> bool:
+    """One of the cones ``more`` (a mask) lies ahead of the path's end (beyond the normal to its last segment),
+    within ``gap_m`` of it: the lane may go on there."""
+    if not more.any() or len(xy) < 2:
         return False
     t = xy[-1] - xy[-2]
-    rel = cones[grey] - xy[-1]
+    rel = cones[more] - xy[-1]
     ahead = rel @ t > 0.0
     return bool(np.any(ahead & (np.einsum("ij,ij->i", rel, rel) < gap_m * gap_m)))
 
@@ -255,32 +288,30 @@ def _extended(
     prev: np.ndarray | None,
     v0: float,
 ) -> PlannedPath:
-    """``res`` with ``lane_m`` and ``lane_curvature_1pm`` of the colour-aware lane continued through the
-    uncoloured cones beyond its end (``res`` unchanged where it does not go on).
+    """``res`` with ``lane_m`` and ``lane_curvature_1pm`` of the colour-aware lane continued beyond its end
+    through ``cones`` (the path's and the seen ones) with the uncoloured ones among them (``res`` unchanged
+    where it does not go on).
 
     The colour-free boundary planner sorts the cones, coloured and uncoloured, into left and right; where it
     puts no coloured cone on the side its colour contradicts, each uncoloured cone it used takes its side's
-    colour (BLUE left, YELLOW right) and the colour-aware lane is found again. It counts when it is longer,
+    colour (BLUE left, YELLOW right), and the colour-aware lane is found again. It counts when it is longer,
     valid (the checks of every path), and within ``_EXTEND_AGREE_M`` of ``res`` along all of ``res``. The path
     itself stays ``res``: the line through a turn only half seen (its colours and the far side's cones still
     missing) is drawn once the colours are there; measured on the autocross layouts, driving the continued
     line at once put the car wide at S-bends and hairpins and it hit cones there.
     """
     unknown = lane_cols == _UNKNOWN
-    if not unknown.any():
-        return res
-    lane_b = grow_boundaries(cones, lane_cols, pos, yaw, p.horizon_m, p.boundaries)
-    if not lane_b.ok or len(lane_b.used_side) != len(lane_b.used):
-        return res
-    used, side = lane_b.used, lane_b.used_side
-    col = lane_cols[used]
-    if np.any((col == _BLUE) & (side < 0)) or np.any((col == _YELLOW) & (side > 0)):
-        return res
-    grey = unknown[used]
-    if not grey.any():
-        return res
-    cols2 = lane_cols.copy()
-    cols2[used[grey]] = np.where(side[grey] > 0, _BLUE, _YELLOW)
+    cols2 = lane_cols
+    if unknown.any():
+        lane_b = grow_boundaries(cones, lane_cols, pos, yaw, p.horizon_m, p.boundaries)
+        if lane_b.ok and len(lane_b.used_side) == len(lane_b.used):
+            used, side = lane_b.used, lane_b.used_side
+            col = lane_cols[used]
+            grey = unknown[used]
+            agree = not (np.any((col == _BLUE) & (side < 0)) or np.any((col == _YELLOW) & (side > 0)))
+            if agree and grey.any():
+                cols2 = lane_cols.copy()
+                cols2[used[grey]] = np.where(side[grey] > 0, _BLUE, _YELLOW)
     lane2 = delaunay_centerline(cones, cols2, pos, yaw, p.horizon_m, p.centerline)
     if not lane2.ok:
         return res

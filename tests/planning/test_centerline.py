@@ -186,6 +186,17 @@ def test_lane_continues_through_the_uncoloured_cones_beyond_the_colour_range(rad
     assert abs(res.lane_curvature_1pm - 1.0 / radius_m) < 0.3 / radius_m
     r = np.hypot(res.xy[:, 0], res.xy[:, 1] - radius_m)
     assert np.max(np.abs(r - radius_m)) < 0.3
+    # the far cones seen but not yet in the map (seen_xy) give the same known lane and no other path
+    seen = plan_path(cones[~far], colors[~far], np.zeros(2), 0.0, seen_xy=cones[far], seen_colors=colors[far])
+    assert seen.lane_m == pytest.approx(res.lane_m, abs=0.01) and np.allclose(seen.xy, coloured_only.xy)
+    # malformed seen cones are ignored
+    for bad_xy, bad_cols in (
+        (np.full((2, 2), np.nan), np.zeros(2)),
+        (np.zeros((3, 3)), np.zeros(3)),
+        ("x", None),
+    ):
+        bad = plan_path(cones[~far], colors[~far], np.zeros(2), 0.0, seen_xy=bad_xy, seen_colors=bad_cols)
+        assert bad.valid and bad.lane_m == 0.0 and np.allclose(bad.xy, coloured_only.xy)
 
 
 def test_uncoloured_cones_across_the_lane_end_it():

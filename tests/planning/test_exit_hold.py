@@ -19,3 +19,25 @@ def test_curvature_is_held_for_the_window_after_a_turn():
 def test_zero_window_is_the_absolute_curvature():
     kappa = np.array([0.1, -0.3, 0.0])
     assert np.allclose(_exit_hold(kappa, 0.0, 0.5), [0.1, 0.3, 0.0])
+
+
+def test_an_s_bend_is_taken_no_faster_than_the_steering_sweeps_across():
+    from autonomy.planning.missions import _steer_rate_curvature
+    from autonomy.planning.params import PlanningParams
+    from autonomy.planning.speed_profile import SpeedLimits, speed_profile
+    from autonomy.vehicle.params import VehicleParams
+
+    vp, pp = VehicleParams(), PlanningParams()
+    s = np.arange(0.0, 40.0, 0.5)
+    # left at 0.1 1/m, then across to the right within 2 m (0.1 1/m^2), then right
+    kappa = np.interp(s, [0.0, 19.0, 21.0, 40.0], [0.1, 0.1, -0.1, -0.1])
+    k_rate = _steer_rate_curvature(kappa, s, vp, 0.5, pp.lateral_accel_mps2)
+    assert np.all(k_rate[(s < 18.5) | (s > 21.5)] < 1e-9)  # steady turns: no limit
+    v_bound = 0.5 * vp.max_steer_rate_radps / vp.wheelbase_m / 0.1  # v |dkappa/ds| <= share rate / L
+    mid = (s > 19.2) & (s < 20.8)
+    assert np.allclose(np.sqrt(pp.lateral_accel_mps2 / k_rate[mid]), v_bound, rtol=0.01)
+    limits = SpeedLimits.from_vehicle(vp, a_lat_max_mps2=pp.lateral_accel_mps2, v_max_mps=15.0)
+    v_plain = speed_profile(s, np.abs(kappa), limits, v_start=8.0)
+    v = speed_profile(s, np.maximum(np.abs(kappa), k_rate), limits, v_start=8.0)
+    assert v_plain[mid].min() > v_bound + 1.0  # the grip alone allows more there
+    assert np.all(v[mid] <= v_bound + 1e-6) and v[mid].max() > v_bound - 0.05

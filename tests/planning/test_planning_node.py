@@ -281,37 +281,25 @@ def test_memory_reports_the_cones_seen_since_a_time():
     assert len(mem.cones()[0]) == 2 and len(xy) == 1 and abs(xy[0, 0] - 5.03) < 0.01
 
 
-def test_cones_seen_beyond_the_slam_map_join_it_for_planning():
-    # SLAM has the cones out to 10 m, the sensor sees them out to 20 m: the path goes beyond the map's end
-    rt, node = make()
+def test_cones_seen_beyond_the_slam_map_let_the_car_keep_its_speed():
+    # SLAM has the cones out to 10 m, the sensor sees them out to 20 m: the path is the map's, but the lane is
+    # known beyond its end, so the speed profile need not come down to 0 there
     c, col = lane_cones()
     inmap = c[:, 0] <= 10.0
-    rt.bus.publish(
-        topics.MAP,
-        msgs.ConeMap(
-            0.0, c[inmap], col[inmap], np.arange(int(inmap.sum()), dtype=np.int32), np.zeros((0, 2, 2))
-        ),
-    )
-    for k in range(3):
-        feed(rt, 0.1 * k)
-        node.step(0.1 * k)
-    path = rt.bus.latest(topics.PATH)
-    assert path.valid and path.xy[-1, 0] > 14.0
-    # a closed map is the whole track: nothing joins it
-    rt2, node2 = make()
-    rt2.bus.publish(
-        topics.MAP,
-        msgs.ConeMap(
-            0.0,
-            c[inmap],
-            col[inmap],
-            np.arange(int(inmap.sum()), dtype=np.int32),
-            np.zeros((0, 2, 2)),
-            closed=True,
-        ),
-    )
-    for k in range(3):
-        feed(rt2, 0.1 * k)
-        node2.step(0.1 * k)
-    p2 = rt2.bus.latest(topics.PATH)
-    assert p2.valid and p2.xy[-1, 0] < 11.0
+
+    def end_speed(closed: bool) -> tuple[float, float]:
+        rt, node = make()
+        ids = np.arange(int(inmap.sum()), dtype=np.int32)
+        rt.bus.publish(
+            topics.MAP, msgs.ConeMap(0.0, c[inmap], col[inmap], ids, np.zeros((0, 2, 2)), closed=closed)
+        )
+        for k in range(3):
+            feed(rt, 0.1 * k, v=8.0)
+            node.step(0.1 * k)
+        path = rt.bus.latest(topics.PATH)
+        assert path.valid and path.xy[-1, 0] < 11.0  # the map's lane
+        return float(path.speed[-1]), float(path.xy[-1, 0])
+
+    v_open, _ = end_speed(False)
+    v_closed, _ = end_speed(True)  # a closed map is the whole track: nothing is added to it
+    assert v_open > 5.0 and v_closed == 0.0
