@@ -149,9 +149,9 @@ class MemoryParams(Params):
         0.0,
         5.0,
         "s",
-        "remembered cones seen this recently that the unclosed SLAM map lacks join it for planning",
+        "remembered cones seen this recently that the unclosed SLAM map lacks extend the lane known ahead",
     )
-    recent_min_hits: int = param(3, 1, 20, "", "sightings before such a cone joins the map for planning")
+    recent_min_hits: int = param(3, 1, 20, "", "sightings before such a cone counts")
 
 
 class PlanningParams(Params):

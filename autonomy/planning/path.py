@@ -60,8 +60,8 @@ class PlannedPath:
         departs: not valid because the only path found leaves ``previous`` (the plan the car is on) by more
             than ``_DEPART_LIMIT_M`` within ``_DEPART_REACH_M``: keep the previous plan for now.
         lane_m: length [m] of the lane known from the path's start: more than :attr:`length_m` where the lane
-            goes on through uncoloured cones beyond the colours (a car on the path can stop within it); 0 when
-            no more than the path is known.
+            goes on beyond the colours, through uncoloured cones or the ``seen_xy`` ones (a car on the path can
+            stop within it); 0 when no more than the path is known.
         lane_curvature_1pm: the sharpest curvature [1/m] of that known lane beyond the path's end (0 if none).
     """
 
