@@ -183,7 +183,7 @@ def plan_path(
             more = ext_cols == _UNKNOWN
             more[len(cones) :] = True
             if _more_beyond(res.xy, ext_cones, more, p.boundaries.max_gap_m):
-                res = _extended(res, ext_cones, ext_cols, pos, yaw, p, prev, v0)
+                res = _extended(res, cones, ext_cones, ext_cols, pos, yaw, p, prev, v0)
         if res.valid and res.length_m >= 0.6 * reach:
             return res
         if res.valid:
@@ -280,6 +280,7 @@ def _more_beyond(xy: np.ndarray, cones: np.ndarray, more: np.ndarray, gap_m: flo
 
 def _extended(
     res: PlannedPath,
+    res_cones: np.ndarray,
     cones: np.ndarray,
     lane_cols: np.ndarray,
     pos: np.ndarray,
@@ -289,8 +290,8 @@ def _extended(
     v0: float,
 ) -> PlannedPath:
     """``res`` with ``lane_m`` and ``lane_curvature_1pm`` of the colour-aware lane continued beyond its end
-    through ``cones`` (the path's and the seen ones) with the uncoloured ones among them (``res`` unchanged
-    where it does not go on).
+    through ``cones`` (``res_cones``, the ones ``res`` was planned on, then the seen ones) with the uncoloured
+    ones among them (``res`` unchanged where it does not go on).
 
     The colour-free boundary planner sorts the cones, coloured and uncoloured, into left and right; where it
     puts no coloured cone on the side its colour contradicts, each uncoloured cone it used takes its side's
@@ -312,6 +313,8 @@ def _extended(
             if agree and grey.any():
                 cols2 = lane_cols.copy()
                 cols2[used[grey]] = np.where(side[grey] > 0, _BLUE, _YELLOW)
+    if cols2 is lane_cols and len(cones) == len(res_cones):
+        return res  # no cone coloured and none seen beyond the path's own: the same lane again
     lane2 = delaunay_centerline(cones, cols2, pos, yaw, p.horizon_m, p.centerline)
     if not lane2.ok:
         return res
