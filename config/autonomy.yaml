@@ -16,7 +16,7 @@ perception:
   warn_interval_s: 5.0
 planning:
   max_speed_mps: 15.0
-  lateral_accel_mps2: 10.5
+  lateral_accel_mps2: 11.5
   decel_mps2: 12.0
   rate_hz: 10.0
   horizon_m: 40.0
@@ -31,7 +31,7 @@ planning:
   boundaries: {track_width_m: 3.5, min_width_m: 2.2, max_width_m: 6.5, max_gap_m: 6.5, min_gap_m: 0.8, sector_rad: 1.05,
     turn_weight: 2.0, width_weight: 1.0, color_weight: 1.5, max_virtual: 3, min_real_fraction: 0.5, first_cone_max_m: 8.0}
   raceline: {ds_m: 1.0, margin_m: 0.5, iterations: 12, max_step_m: 0.8, grip_scale: 0.85}
-  speed: {accel_mps2: 8.0, ds_m: 0.5, exit_hold_m: 3.0, steer_rate_share: 0.5}
+  speed: {accel_mps2: 8.0, ds_m: 0.5, exit_hold_m: 3.0, grip_scale: 0.9, steer_rate_share: 0.5}
   memory: {assoc_radius_m: 1.0, max_cones: 2000, min_hits: 2, recent_s: 0.25, recent_min_hits: 3}
 control:
   rate_hz: 50.0

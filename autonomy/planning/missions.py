@@ -239,6 +239,8 @@ class MissionLogic(abc.ABC):
         """
         if self.start is None:
             self.start = (inp.x, inp.y, inp.yaw)
+            # the budgeted profiles' per-axle limits (tens of milliseconds to tabulate): before the car moves
+            axle_table(self.vp, self.pp.speed.grip_scale, self.mp.torque_split or "fixed")
             self._on_start(inp)
         if inp.driving:
             if self._t_drive0 is None:
@@ -400,6 +402,8 @@ class MissionLogic(abc.ABC):
                 a_lat_max_mps2=self.pp.lateral_accel_mps2,
                 a_brake_max_mps2=self.pp.decel_mps2,
                 a_accel_max_mps2=self.pp.speed.accel_mps2,
+                grip_scale=self.pp.speed.grip_scale,
+                combined=True,
             )
         else:
             limits = SpeedLimits.from_vehicle(

@@ -128,6 +128,14 @@ class SpeedParams(Params):
     exit_hold_m: float = param(
         3.0, 0.0, 20.0, "m", "a turn's curvature limits the speed this far past its end", tunable=True
     )
+    grip_scale: float = param(
+        0.9,
+        0.3,
+        1.0,
+        "",
+        "share of the tyres' friction the budgeted profiles' per-axle limits assume while braking or driving in"
+        " a turn (keep it at or below control.speed_pid.traction_share, the speed controller's cap)",
+    )
     steer_rate_share: float = param(
         0.5,
         0.0,
@@ -156,7 +164,7 @@ class MemoryParams(Params):
 
 class PlanningParams(Params):
     max_speed_mps: float = param(15.0, 0.5, 30.0, "m/s", "speed cap while the map is unknown", tunable=True)
-    lateral_accel_mps2: float = param(10.5, 1.0, 20.0, "m/s^2", "lateral acceleration budget", tunable=True)
+    lateral_accel_mps2: float = param(11.5, 1.0, 20.0, "m/s^2", "lateral acceleration budget", tunable=True)
     decel_mps2: float = param(12.0, 1.0, 20.0, "m/s^2", "braking budget", tunable=True)
     rate_hz: float = param(10.0, 1.0, 50.0, "Hz")
     horizon_m: float = param(40.0, 5.0, 200.0, "m", "length of the planned path ahead of the car")

@@ -449,3 +449,48 @@ def test_exploration_speed_counts_the_lane_known_beyond_the_colours():
         v_end0 == 0.0 and v_end > 5.0
     )  # it may end at the speed the car can stop from within the known lane
     assert v_ahead > v_ahead0 + 1.0  # and it need not slow down for the end of the coloured lane
+
+
+def test_exploration_profile_brakes_in_a_turn_no_harder_than_the_axles_allow():
+    from autonomy.control.grip import axle_force_limits
+    from autonomy.planning.missions import _Plan
+    from autonomy.planning.speed_profile import SpeedLimits, speed_profile
+
+    # 15 m straight, then a turn that tightens to a 4 m radius over 25 m (a clothoid), stations 0.5 m apart
+    ds = 0.5
+    s = np.arange(0.0, 40.0 + 1e-9, ds)
+    kappa = np.clip((s - 15.0) / 25.0, 0.0, 1.0) * 0.25
+    yaw = np.concatenate([[0.0], np.cumsum(kappa[:-1] * ds)])
+    xy = np.column_stack([np.cumsum(np.cos(yaw)) * ds, np.cumsum(np.sin(yaw)) * ds]) - [ds, 0.0]
+    pp = PlanningParams()
+    logic = make_mission(Mission.AUTOCROSS, MissionParams(), pp, VP)
+    inp = MissionInput(0.0, 0.0, 0.0, 0.0, 14.0, np.zeros((0, 2)), np.zeros(0, np.int8), as_state=ASState.DRIVING)
+    plan = _Plan(xy, kappa, v_cap=15.0, v_end=None)
+    v = logic._speed(inp, plan)
+    s_xy = arc_length(xy)
+
+    def overdraw(v: np.ndarray) -> float:
+        """Largest braking force the profile asks for beyond the axles' limits in the turn [N]."""
+        worst = -math.inf
+        for i in range(len(v) - 1):
+            decel = (v[i] ** 2 - v[i + 1] ** 2) / (2.0 * (s_xy[i + 1] - s_xy[i]))
+            if decel <= 0.0 or kappa[i] <= 0.0:
+                continue
+            _, brake_n = axle_force_limits(VP, v[i], v[i] ** 2 * kappa[i], pp.speed.grip_scale, "fixed")
+            resist = VP.drag_n(v[i]) + VP.rolling_resistance * (VP.mass_kg * 9.81 + VP.downforce_n(v[i]))
+            worst = max(worst, VP.mass_kg * decel - resist - brake_n)
+        return worst
+
+    assert v[0] <= 14.0 + 1e-6 and v.min() > 3.0
+    assert overdraw(v) < 0.03 * VP.mass_kg * 9.81  # within the per-axle limits (grid interpolation aside)
+    # the whole car's friction circle alone asks the lightly loaded axle for more while turning
+    plain = SpeedLimits.from_vehicle(
+        VP,
+        axle_limits=True,
+        v_max_mps=15.0,
+        a_lat_max_mps2=pp.lateral_accel_mps2,
+        a_brake_max_mps2=pp.decel_mps2,
+        a_accel_max_mps2=pp.speed.accel_mps2,
+    )
+    v_plain = speed_profile(s_xy, kappa, plain, v_start=14.0)
+    assert overdraw(v_plain) > 0.1 * VP.mass_kg * 9.81
