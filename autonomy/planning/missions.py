@@ -83,6 +83,7 @@ class MissionInput:
         seen_xy: (K, 2) cones the sensors saw just now that ``cones_xy`` (the SLAM map) lacks yet [m];
             seen_colors: (K,) their colours. They only tell how far the lane is known ahead (the exploration
             speed), not where the path goes.
+        yaw_rate: the car's yaw rate [rad/s].
     """
 
     stamp: float
@@ -97,6 +98,7 @@ class MissionInput:
     as_state: ASState | None = None
     seen_xy: np.ndarray = field(default_factory=_e2)
     seen_colors: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
+    yaw_rate: float = 0.0
 
     @property
     def driving(self) -> bool:
@@ -1057,18 +1059,27 @@ class TrackdriveMission(AutocrossMission):
         self._lap_m = 0.0  # [m] driven since the last lap was counted
         self._join: tuple[int, np.ndarray] | None = None  # (first raceline index, lateral offsets from it)
         self._race_job: Future[_RaceResult] | None = None
+        # a built raceline waits while the car corners hard (a new path and controller mid-slide): since when
+        self._race_ready: Callable[[], _RaceResult] | None = None
+        self._race_ready_t = 0.0
         # the raceline's per-axle limits (tens of milliseconds to tabulate): now, not in the cycle that builds it
         axle_table(self.vp, self.pp.raceline.grip_scale, self.mp.torque_split or "fixed")
 
     def _plan(self, inp: MissionInput) -> _Plan | None:
         if self._race_job is not None and self._race_job.done():
             job, self._race_job = self._race_job, None
-            self._take_raceline(inp, job.result)
+            self._ready(inp, job.result)
+        if self._race_ready is not None and (
+            self._calm(inp) or inp.stamp - self._race_ready_t >= _TAKE_MAX_WAIT_S
+        ):
+            result, self._race_ready = self._race_ready, None
+            self._take_raceline(inp, result)
         can_build = (
             self.raceline is None
             and not self.raceline_failed
             and self.lap_loop is not None
             and self._race_job is None
+            and self._race_ready is None
         )
         if can_build and self.mp.raceline and (inp.map_closed or inp.map_laps is None):
             self._build_raceline(inp)
@@ -1113,7 +1124,20 @@ class TrackdriveMission(AutocrossMission):
         if self.background_jobs:
             self._race_job = _worker().submit(_make_raceline, *args)
         else:
-            self._take_raceline(inp, lambda: _make_raceline(*args))
+            self._ready(inp, lambda: _make_raceline(*args))
+
+    def _ready(self, inp: MissionInput, result: Callable[[], _RaceResult]) -> None:
+        self._race_ready, self._race_ready_t = result, inp.stamp
+
+    def _calm(self, inp: MissionInput) -> bool:
+        """The car neither corners hard nor follows a path that does, here: the moment to change path and
+        controller (the join starts with the path's curvature, but a car sliding through a turn at the grip's
+        edge answers any new command with a swing)."""
+        v = max(inp.v_mps, 0.0)
+        return (
+            abs(v * inp.yaw_rate) <= _TAKE_MAX_LATERAL_MPS2
+            and v * v * abs(self._path_curvature(inp)) <= _TAKE_MAX_LATERAL_MPS2
+        )
 
     def _take_raceline(self, inp: MissionInput, result: Callable[[], _RaceResult]) -> None:
         try:
@@ -1125,7 +1149,17 @@ class TrackdriveMission(AutocrossMission):
         self.race_v = race_v
         self.raceline = line
         self.race_left, self.race_right = left, right
-        self._join = _join_offsets(line, inp, max(15.0, self.pp.raceline.join_s * max(inp.v_mps, 0.0)))
+        self._join = _join_offsets(
+            line, inp, max(15.0, self.pp.raceline.join_s * max(inp.v_mps, 0.0)), self._path_curvature(inp)
+        )
+
+    def _path_curvature(self, inp: MissionInput) -> float:
+        """Curvature of the path the car follows now, at the car (0 without one)."""
+        last = self._last_safe
+        if last is None or len(last.xy) < 2 or len(last.curvature) != len(last.xy):
+            return 0.0
+        i, _, _, _ = project(last.xy, np.array([inp.x, inp.y]))
+        return float(last.curvature[min(i, len(last.curvature) - 1)])
 
     def _pre_stop(self, inp: MissionInput, window: np.ndarray, i_car: int) -> None:
         """On the last lap, fix the stop point ``stop_after_finish_m`` past the finish line as soon as it lies
@@ -1204,9 +1238,12 @@ class TrackdriveMission(AutocrossMission):
             return line.xy[idx], line.curvature[idx]
         r = r_car + np.arange(len(idx)) - back
         ds = line.length_m / n
-        slope = (offsets[1] - offsets[0]) / ds
-        # before the join's start: the line through the car's pose; after its end: the raceline
-        off = np.where(r < 0, offsets[0] + slope * r * ds, offsets[np.clip(r, 0, m - 1)])
+        bend = (offsets[2] - 2.0 * offsets[1] + offsets[0]) / ds**2 if m > 2 else 0.0
+        slope = (offsets[1] - offsets[0]) / ds - 0.5 * bend * ds
+        # before the join's start: the curve through the car's pose (its heading and curvature); after its
+        # end: the raceline
+        x = r * ds
+        off = np.where(r < 0, offsets[0] + slope * x + 0.5 * bend * x**2, offsets[np.clip(r, 0, m - 1)])
         off[r >= m] = 0.0
         window = line.xy[idx] + normals(line.xy, closed=True)[idx] * off[:, None]
         return window, discrete_curvature(window)
@@ -1266,26 +1303,47 @@ def _make_raceline(
     return line, speed_profile(line.s, line.curvature, limits, closed=True), left, right
 
 
-def _join_offsets(line: Raceline, inp: MissionInput, length_m: float) -> tuple[int, np.ndarray] | None:
+def _join_offsets(
+    line: Raceline, inp: MissionInput, length_m: float, kappa0: float = 0.0
+) -> tuple[int, np.ndarray] | None:
     """Where the car meets a new raceline: the first index at the car and the lateral offsets from the line
-    (left +) of a cubic that starts at the car's position and heading and ends on the line, tangent to it,
-    ``length_m`` on; None when the car is on it already."""
+    (left +) of a quintic that starts at the car's position, heading and path curvature ``kappa0`` and ends on
+    the line, tangent to it and with the line's curvature, ``length_m`` on; None when the car is on it already.
+
+    The curvature matters where the car corners when the line takes over: a join that starts straight asks
+    for a steering step the car answers with a swing across the line."""
     xy = line.xy
     n = len(xy)
-    i = int(np.argmin(np.hypot(*(xy - [inp.x, inp.y]).T)))
+    # the car's projection: on the segment from station i, ``along`` past it
+    i, frac, _, _ = project(xy, np.array([inp.x, inp.y]), closed=True)
+    seg = xy[(i + 1) % n] - xy[i]
+    along = frac * float(np.hypot(*seg))
     normal = normals(xy, closed=True)[i]
-    d0 = float(np.dot([inp.x - xy[i, 0], inp.y - xy[i, 1]], normal))
-    heading = math.atan2(-normal[0], normal[1])
+    foot = xy[i] + seg * frac
+    d0 = float(np.dot([inp.x - foot[0], inp.y - foot[1]], normal))
+    k_line = float(line.curvature[i])
+    heading = math.atan2(-normal[0], normal[1]) + k_line * along  # the line's heading at the projection
     slope = math.tan(max(-0.5, min(0.5, math.remainder(inp.yaw - heading, math.tau))))
+    # an offset curve's curvature: the line's at that offset plus the offset's second derivative
+    bend = kappa0 - k_line / max(1.0 - k_line * d0, 0.2)
+    bend = max(-_JOIN_MAX_BEND, min(_JOIN_MAX_BEND, bend))
     ds = line.length_m / n
     m = min(int(round(length_m / ds)), n // 3)
-    if m < 2 or (abs(d0) < 0.05 and abs(slope) < 0.02):
+    if m < 2 or (abs(d0) < 0.05 and abs(slope) < 0.02 and abs(bend) < 0.01):
         return None
-    u = np.arange(m) / m
     length = m * ds
-    # Hermite: o(0) = d0, o'(0) = slope, o(L) = o'(L) = 0
-    h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
-    return i, d0 * h00 + slope * length * h10
+    # from the car's projection on (station i lies ``along`` behind it: the curve's extension there)
+    u = (np.arange(m) * ds - along) / length
+    # quintic Hermite: o(0) = d0, o'(0) = slope, o''(0) = bend, o = o' = o'' = 0 at L
+    h0 = 1.0 - 10.0 * u**3 + 15.0 * u**4 - 6.0 * u**5
+    h1 = u - 6.0 * u**3 + 8.0 * u**4 - 3.0 * u**5
+    h2 = 0.5 * u**2 - 1.5 * u**3 + 1.5 * u**4 - 0.5 * u**5
+    return i, d0 * h0 + slope * length * h1 + bend * length**2 * h2
+
+
+_JOIN_MAX_BEND = 0.3  # [1/m] the largest curvature difference a join starts with
+_TAKE_MAX_LATERAL_MPS2 = 6.0  # the raceline takes over where the car corners at no more than this
+_TAKE_MAX_WAIT_S = 10.0  # and at the latest this long after it is ready
 
 
 # --------------------------------------------------------------------------------------- EBS test

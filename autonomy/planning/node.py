@@ -153,6 +153,7 @@ class PlanningNode(Node):
                 as_state=state,
                 seen_xy=seen_xy,
                 seen_colors=seen_colors,
+                yaw_rate=pose.yaw_rate,
             )
         )
         self.last_output = out

@@ -181,7 +181,7 @@ def test_trackdrive_joins_the_raceline_from_the_cars_pose(name: str):
     tr = load(name)
     logic = make_mission(Mission.TRACKDRIVE, MissionParams(laps=3), PlanningParams(), VP)
     car = IdealFollower(tr.start_xy[0], tr.start_xy[1], tr.start_yaw)
-    t, first, later = 0.0, None, None
+    t, first, later, local = 0.0, None, None, None
     while t < 120.0 and later is None:
         out = logic.update(
             MissionInput(t, car.x, car.y, car.yaw, car.v, tr.cones_xy, tr.colors, as_state=ASState.DRIVING)
@@ -192,6 +192,11 @@ def test_trackdrive_joins_the_raceline_from_the_cars_pose(name: str):
         if out.kind == "raceline" and first is None:
             first = (out, car.x, car.y, car.yaw)
             t_first = t
+            # the path the car was on: the join starts with its curvature (no steering step either)
+            j, _, _, _ = project(local.xy, np.array([car.x, car.y]))
+            k_local = float(local.curvature[j])
+        elif out.kind != "raceline":
+            local = out
         elif first is not None and t > t_first + 8.0:
             later = out
         car.move(out, 0.1)
@@ -203,7 +208,11 @@ def test_trackdrive_joins_the_raceline_from_the_cars_pose(name: str):
     assert abs(off_line) > 0.1  # the case this is about: the car is not on the line
     i, frac, s_car, lat = project(out.xy, np.array([x, y]))
     assert abs(lat) < 0.05
-    assert abs(math.remainder(headings(out.xy)[i] - yaw, math.tau)) < 0.03
+    s_out = arc_length(out.xy)
+    heading = float(np.interp(s_car, s_out, np.unwrap(headings(out.xy))))
+    assert abs(math.remainder(heading - yaw, math.tau)) < 0.03
+    k_join = float(np.interp(s_car, s_out, out.curvature))
+    assert abs(k_join - k_local) < 0.02, (k_join, k_local)
     # the merge bends the path no sharper than the line's own turns
     assert np.max(np.abs(out.curvature)) < np.max(np.abs(line.curvature)) + 0.05
     # far enough on, the window lies on the line
@@ -494,3 +503,37 @@ def test_exploration_profile_brakes_in_a_turn_no_harder_than_the_axles_allow():
     )
     v_plain = speed_profile(s_xy, kappa, plain, v_start=14.0)
     assert overdraw(v_plain) > 0.1 * VP.mass_kg * 9.81
+
+
+@needs_tracks
+@pytest.mark.parametrize("hard", [False, True])
+def test_trackdrive_takes_the_raceline_where_the_car_does_not_corner_hard(hard: bool):
+    """A built raceline (a new path and, with ``mpc_raceline``, a new controller) waits while the car corners
+    hard and takes over once it does not (at the latest ``_TAKE_MAX_WAIT_S`` after it is ready)."""
+    from autonomy.planning.missions import _TAKE_MAX_WAIT_S
+
+    tr = load("pacsim/FSG21.yaml")
+    logic = make_mission(Mission.TRACKDRIVE, MissionParams(laps=3), PlanningParams(), VP)
+    car = IdealFollower(tr.start_xy[0], tr.start_xy[1], tr.start_yaw)
+    t, t_ready, taken, yaw_rate = 0.0, None, None, 0.0
+    while t < 150.0 and taken is None:
+        out = logic.update(
+            MissionInput(
+                t, car.x, car.y, car.yaw, car.v, tr.cones_xy, tr.colors, as_state=ASState.DRIVING, yaw_rate=yaw_rate
+            )
+        )
+        if t_ready is None and logic._race_ready is not None:
+            t_ready = t
+        if out.kind == "raceline":
+            taken = (t, car.v, yaw_rate)
+        yaw_before = car.yaw
+        car.move(out, 0.1)
+        # the car's yaw rate: as it follows the path, or (hard) a slide it does not recover from
+        yaw_rate = 3.0 if hard else math.remainder(car.yaw - yaw_before, math.tau) / 0.1
+        t += 0.1
+    assert t_ready is not None and taken is not None
+    t_taken, v, r = taken
+    if hard:
+        assert abs(t_taken - t_ready - _TAKE_MAX_WAIT_S) < 0.15
+    else:
+        assert t_taken - t_ready < _TAKE_MAX_WAIT_S and abs(v * r) <= 6.0
