@@ -138,7 +138,7 @@ class LateralMpc:
             polishing=False,
             eps_abs=1e-4,
             eps_rel=1e-4,
-            max_iter=400,
+            max_iter=4000,
             check_termination=10,
         )
 
