@@ -15,7 +15,7 @@ perception:
   sync_wait_s: 0.03
   warn_interval_s: 5.0
 planning:
-  max_speed_mps: 15.0
+  max_speed_mps: 20.0
   lateral_accel_mps2: 11.5
   decel_mps2: 12.0
   rate_hz: 10.0

@@ -163,7 +163,7 @@ class MemoryParams(Params):
 
 
 class PlanningParams(Params):
-    max_speed_mps: float = param(15.0, 0.5, 30.0, "m/s", "speed cap while the map is unknown", tunable=True)
+    max_speed_mps: float = param(20.0, 0.5, 30.0, "m/s", "speed cap while the map is unknown", tunable=True)
     lateral_accel_mps2: float = param(11.5, 1.0, 20.0, "m/s^2", "lateral acceleration budget", tunable=True)
     decel_mps2: float = param(12.0, 1.0, 20.0, "m/s^2", "braking budget", tunable=True)
     rate_hz: float = param(10.0, 1.0, 50.0, "Hz")

@@ -61,9 +61,15 @@ class IdealFollower:
 
 
 def drive(
-    mission: Mission, tr, mp: MissionParams, t_max: float, as_state=lambda t: ASState.DRIVING, cones=None
+    mission: Mission,
+    tr,
+    mp: MissionParams,
+    t_max: float,
+    as_state=lambda t: ASState.DRIVING,
+    cones=None,
+    pp: PlanningParams | None = None,
 ):
-    logic = make_mission(mission, mp, PlanningParams(), VP)
+    logic = make_mission(mission, mp, pp or PlanningParams(), VP)
     car = IdealFollower(tr.start_xy[0], tr.start_xy[1], tr.start_yaw)
     xy = tr.cones_xy if cones is None else cones
     colors = tr.colors if cones is None else np.zeros(len(cones), np.int8)
@@ -159,7 +165,8 @@ def test_autocross_one_lap_then_stop_in_the_zone():
 @pytest.mark.slow
 def test_trackdrive_switches_to_the_raceline_and_counts_laps():
     tr = load("pacsim/FSG21.yaml")
-    logic, car, out, t = drive(Mission.TRACKDRIVE, tr, MissionParams(laps=3), 200.0)
+    pp = PlanningParams(max_speed_mps=15.0)  # an exploration cap below the raceline's (the mission's 20 m/s)
+    logic, car, out, t = drive(Mission.TRACKDRIVE, tr, MissionParams(laps=3), 200.0, pp=pp)
     assert out.finished and out.laps == 3
     kinds = [k for *_, k in car.log]
     assert "raceline" in kinds
@@ -168,7 +175,7 @@ def test_trackdrive_switches_to_the_raceline_and_counts_laps():
     line = LapCounter(tr.start_xy[0], tr.start_xy[1], tr.start_yaw, 6.0, 6.0, 40.0)
     assert 0.0 < line.along(car.x, car.y) < 30.0
     # faster on the raceline than the exploration cap
-    assert max(v for *_, v, k in car.log if k == "raceline") > PlanningParams().max_speed_mps + 2.0
+    assert max(v for *_, v, k in car.log if k == "raceline") > pp.max_speed_mps + 2.0
 
 
 @needs_tracks
