@@ -54,7 +54,7 @@ from autonomy.planning.raceline import (
     min_curvature_raceline,
     reference_from_boundaries,
 )
-from autonomy.planning.speed_profile import SpeedLimits, axle_table, speed_profile
+from autonomy.planning.speed_profile import SpeedLimits, axle_table, downforce_per_v2, speed_profile
 from autonomy.vehicle.params import VehicleParams
 
 log = logging.getLogger(__name__)
@@ -335,7 +335,9 @@ class MissionLogic(abc.ABC):
         beyond = max(res.lane_m - res.length_m, 0.0)
         v_end = math.sqrt(2.0 * self.pp.decel_mps2 * beyond)
         if res.lane_curvature_1pm > 0.0:
-            v_end = min(v_end, math.sqrt(self.pp.lateral_accel_mps2 / res.lane_curvature_1pm))
+            a_lat = self.pp.lateral_accel_mps2
+            den = res.lane_curvature_1pm - a_lat * self._a_lat_per_v2()
+            v_end = min(v_end, math.sqrt(a_lat / den) if den > 1e-12 else math.inf)
         return _Plan(res.xy, res.curvature, res.left, res.right, kind=res.kind, v_cap=v_cap, v_end=v_end)
 
     def _fallback(self, inp: MissionInput) -> _Plan | None:
@@ -381,6 +383,10 @@ class MissionLogic(abc.ABC):
             self.stop_xy = np.array([inp.x + d * math.cos(inp.yaw), inp.y + d * math.sin(inp.yaw)])
         self.stop_reason = reason
 
+    def _a_lat_per_v2(self) -> float:
+        """The lateral budget's growth with speed: the downforce's share of it (``planning.speed``)."""
+        return self.pp.speed.downforce_share * downforce_per_v2(self.vp)
+
     def _speed(self, inp: MissionInput, plan: _Plan) -> np.ndarray:
         """Speed profile along ``plan`` from the car's current speed, with the stop point if any."""
         xy = plan.xy
@@ -406,6 +412,7 @@ class MissionLogic(abc.ABC):
                 a_accel_max_mps2=self.pp.speed.accel_mps2,
                 grip_scale=self.pp.speed.grip_scale,
                 combined=True,
+                a_lat_per_v2=self._a_lat_per_v2(),
             )
         else:
             limits = SpeedLimits.from_vehicle(
@@ -434,7 +441,9 @@ class MissionLogic(abc.ABC):
             share = self.pp.speed.steer_rate_share
             if share > 0.0:
                 # through an S-bend the car must swing its steering across as fast as the path's curvature changes
-                rate_k = _steer_rate_curvature(kappa, s, self.vp, share, self.pp.lateral_accel_mps2)
+                rate_k = _steer_rate_curvature(
+                    kappa, s, self.vp, share, self.pp.lateral_accel_mps2, self._a_lat_per_v2()
+                )
                 held = np.maximum(held, rate_k)
             kappa = held
         kappa = kappa[i0 : i_end + 1]
@@ -449,7 +458,7 @@ class MissionLogic(abc.ABC):
 
 
 def _steer_rate_curvature(
-    kappa: np.ndarray, s: np.ndarray, vehicle: VehicleParams, share: float, a_lat: float
+    kappa: np.ndarray, s: np.ndarray, vehicle: VehicleParams, share: float, a_lat: float, a_lat_per_v2: float = 0.0
 ) -> np.ndarray:
     """Per station, the curvature whose speed under the lateral budget, ``sqrt(a_lat / k)``, is the fastest at
     which the car changes its curvature as the path does: ``v |dkappa/ds| <= share * steer_rate / wheelbase``
@@ -461,7 +470,9 @@ def _steer_rate_curvature(
 
     Args:
         kappa: (M,) signed curvature [1/m] at arc lengths ``s`` (M,) [m]; vehicle: steering rate and wheelbase;
-        share: the share of the steering rate; a_lat: the lateral acceleration budget [m/s^2].
+        share: the share of the steering rate; a_lat: the lateral acceleration budget [m/s^2];
+        a_lat_per_v2: its growth with speed (``SpeedLimits.a_lat_per_v2``; the speed is then
+        ``sqrt(a_lat / (k - a_lat a_lat_per_v2))``).
 
     Returns:
         (M,) curvature [1/m], >= 0.
@@ -471,7 +482,8 @@ def _steer_rate_curvature(
         return np.zeros(len(k))
     dk = np.abs(np.gradient(k, s))
     rate = share * vehicle.max_steer_rate_radps / vehicle.wheelbase_m
-    return a_lat * (dk / rate) ** 2
+    # the budget's curvature at the speed v = rate / |dk/ds|: v^2 k = a_lat (1 + c v^2)
+    return a_lat * ((dk / rate) ** 2 + a_lat_per_v2)
 
 
 def _exit_hold(kappa: np.ndarray, hold_m: float, ds_m: float) -> np.ndarray:

@@ -136,6 +136,15 @@ class SpeedParams(Params):
         "share of the tyres' friction the budgeted profiles' per-axle limits assume while braking or driving in"
         " a turn (keep it at or below control.speed_pid.traction_share, the speed controller's cap)",
     )
+    downforce_share: float = param(
+        0.0,
+        0.0,
+        1.0,
+        "",
+        "share of the downforce's extra grip the lateral budget grows by with speed: a_lat (1 + share F_down / m g)"
+        " (0: a constant lateral_accel_mps2)",
+        tunable=True,
+    )
     steer_rate_share: float = param(
         0.5,
         0.0,

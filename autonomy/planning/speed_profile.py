@@ -182,6 +182,8 @@ class SpeedLimits:
         drive_traction, brake_traction: the axles' longitudinal limit (drive split, brake balance, load
             transfer) as a multiple of the wheel load ``m g + downforce``.
         axles: per-axle combined-slip limits (None: the whole car's friction circle only).
+        a_lat_per_v2: the lateral budget's growth with speed [s^2/m^2]: ``a_lat_max (1 + a_lat_per_v2 v^2)``
+            (e.g. ``downforce_per_v2``: it grows as the grip does with the downforce).
     """
 
     mu: float
@@ -199,6 +201,7 @@ class SpeedLimits:
     drive_traction: float = math.inf
     brake_traction: float = math.inf
     axles: AxleTable | None = None
+    a_lat_per_v2: float = 0.0
 
     @staticmethod
     def from_vehicle(
@@ -211,6 +214,7 @@ class SpeedLimits:
         axle_limits: bool = False,
         split: str = "load",
         combined: bool = False,
+        a_lat_per_v2: float = 0.0,
     ) -> SpeedLimits:
         """Limits of ``vehicle`` at ``grip_scale`` times its tyre friction, with optional budgets.
 
@@ -239,6 +243,7 @@ class SpeedLimits:
             drive_traction=drive_n / w0,
             brake_traction=brake_n / w0,
             axles=axle_table(vehicle, grip_scale, split) if axle_limits and combined else None,
+            a_lat_per_v2=a_lat_per_v2,
         )
 
     def grip_n(self, v: float) -> float:
@@ -257,7 +262,10 @@ class SpeedLimits:
         den = m * k - 0.5 * self.mu * self.rho_kgpm3 * self.cla_m2
         with np.errstate(divide="ignore", invalid="ignore"):
             v_grip = np.where(den > 1e-12, np.sqrt(self.mu * m * G / np.maximum(den, 1e-12)), np.inf)
-            v_budget = np.where(k > 1e-12, np.sqrt(self.a_lat_max_mps2 / np.maximum(k, 1e-12)), np.inf)
+            # the budget grows with speed as the grip does with the downforce: v^2 k = a_lat (1 + c v^2)
+            c = self.a_lat_per_v2 if math.isfinite(self.a_lat_max_mps2) else 0.0
+            den_b = k - self.a_lat_max_mps2 * c
+            v_budget = np.where(den_b > 1e-12, np.sqrt(self.a_lat_max_mps2 / np.maximum(den_b, 1e-12)), np.inf)
         return np.minimum(np.minimum(v_grip, v_budget), self.v_max_mps)
 
     def accel(self, v: float, kappa: float) -> float:
@@ -285,6 +293,12 @@ class SpeedLimits:
             fx = min(fx, self.axles.lookup(self.axles.brake_n, v, v * v * kappa))
         d = (fx + self.resistance_n(v)) / m
         return min(d, self.a_brake_max_mps2)
+
+
+def downforce_per_v2(vehicle: VehicleParams) -> float:
+    """Downforce over the weight per (m/s)^2 [s^2/m^2]: the tyres' grip, and so the lateral budget of the
+    planning profiles, grows by this share times v^2 (``v^2 kappa = a_lat (1 + c v^2)``)."""
+    return vehicle.downforce_n(1.0) / (vehicle.mass_kg * G)
 
 
 def speed_profile(

@@ -10,7 +10,7 @@ import pytest
 
 from autonomy.planning import qss_lap_time
 from autonomy.planning.params import RacelineParams
-from autonomy.planning.speed_profile import G, SpeedLimits, lap_time_s, speed_profile
+from autonomy.planning.speed_profile import G, SpeedLimits, downforce_per_v2, lap_time_s, speed_profile
 from autonomy.vehicle.params import VehicleParams
 
 VP = VehicleParams()
@@ -104,6 +104,26 @@ def test_budgets_hold():
     assert np.all(v**2 * np.abs(kappa) <= 6.0 + 1e-6)
     assert v.max() == pytest.approx(12.0)
     assert v[0] == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("share", [0.5, 1.0])
+def test_lateral_budget_grows_with_the_downforce_share(share: float):
+    """With ``a_lat_per_v2`` the lateral budget is a share of the grip that grows with the downforce: at the budget
+    speed of each curvature the lateral acceleration is ``a_lat (1 + share F_down(v) / m g)``; without, it is
+    ``a_lat`` (the downforce grows the grip, not the budget)."""
+    kappa = np.array([0.02, 0.05, 0.1, 0.2])
+    c = share * downforce_per_v2(VP)
+    assert c * VP.mass_kg * G * 15.0**2 == pytest.approx(share * VP.downforce_n(15.0))
+    plain = SpeedLimits.from_vehicle(VP, grip_scale=0.9, a_lat_max_mps2=8.0)
+    grown = SpeedLimits.from_vehicle(VP, grip_scale=0.9, a_lat_max_mps2=8.0, a_lat_per_v2=c)
+    v0, v1 = plain.lateral_limit(kappa), grown.lateral_limit(kappa)
+    assert np.allclose(v0**2 * kappa, 8.0)
+    a_lat = v1**2 * kappa
+    assert np.allclose(a_lat, 8.0 * (1.0 + share * np.array([VP.downforce_n(v) for v in v1]) / (VP.mass_kg * G)))
+    assert np.all(v1 > v0) and v1[0] / v0[0] > v1[-1] / v0[-1]  # the faster the turn, the more it gains
+    # the tyres' friction still bounds it: 8 m/s^2 of 13.2 at standstill never passes the grown circle
+    grip = 0.9 * VP.tyre.mu * (G + np.array([VP.downforce_n(v) for v in v1]) / VP.mass_kg)
+    assert np.all(a_lat <= grip)
 
 
 def test_straight_from_standstill_matches_power_limited_acceleration():
