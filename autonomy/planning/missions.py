@@ -54,7 +54,13 @@ from autonomy.planning.raceline import (
     min_curvature_raceline,
     reference_from_boundaries,
 )
-from autonomy.planning.speed_profile import SpeedLimits, axle_table, downforce_per_v2, speed_profile
+from autonomy.planning.speed_profile import (
+    SpeedLimits,
+    axle_table,
+    budget_speed,
+    downforce_per_v2,
+    speed_profile,
+)
 from autonomy.vehicle.params import VehicleParams
 
 log = logging.getLogger(__name__)
@@ -335,9 +341,10 @@ class MissionLogic(abc.ABC):
         beyond = max(res.lane_m - res.length_m, 0.0)
         v_end = math.sqrt(2.0 * self.pp.decel_mps2 * beyond)
         if res.lane_curvature_1pm > 0.0:
-            a_lat = self.pp.lateral_accel_mps2
-            den = res.lane_curvature_1pm - a_lat * self._a_lat_per_v2()
-            v_end = min(v_end, math.sqrt(a_lat / den) if den > 1e-12 else math.inf)
+            v_lane = budget_speed(
+                np.array([res.lane_curvature_1pm]), self.pp.lateral_accel_mps2, self._a_lat_per_v2()
+            )
+            v_end = min(v_end, float(v_lane[0]))
         return _Plan(res.xy, res.curvature, res.left, res.right, kind=res.kind, v_cap=v_cap, v_end=v_end)
 
     def _fallback(self, inp: MissionInput) -> _Plan | None:
@@ -458,7 +465,12 @@ class MissionLogic(abc.ABC):
 
 
 def _steer_rate_curvature(
-    kappa: np.ndarray, s: np.ndarray, vehicle: VehicleParams, share: float, a_lat: float, a_lat_per_v2: float = 0.0
+    kappa: np.ndarray,
+    s: np.ndarray,
+    vehicle: VehicleParams,
+    share: float,
+    a_lat: float,
+    a_lat_per_v2: float = 0.0,
 ) -> np.ndarray:
     """Per station, the curvature whose speed under the lateral budget, ``sqrt(a_lat / k)``, is the fastest at
     which the car changes its curvature as the path does: ``v |dkappa/ds| <= share * steer_rate / wheelbase``

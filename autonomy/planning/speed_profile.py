@@ -262,10 +262,7 @@ class SpeedLimits:
         den = m * k - 0.5 * self.mu * self.rho_kgpm3 * self.cla_m2
         with np.errstate(divide="ignore", invalid="ignore"):
             v_grip = np.where(den > 1e-12, np.sqrt(self.mu * m * G / np.maximum(den, 1e-12)), np.inf)
-            # the budget grows with speed as the grip does with the downforce: v^2 k = a_lat (1 + c v^2)
-            c = self.a_lat_per_v2 if math.isfinite(self.a_lat_max_mps2) else 0.0
-            den_b = k - self.a_lat_max_mps2 * c
-            v_budget = np.where(den_b > 1e-12, np.sqrt(self.a_lat_max_mps2 / np.maximum(den_b, 1e-12)), np.inf)
+        v_budget = budget_speed(k, self.a_lat_max_mps2, self.a_lat_per_v2)
         return np.minimum(np.minimum(v_grip, v_budget), self.v_max_mps)
 
     def accel(self, v: float, kappa: float) -> float:
@@ -293,6 +290,18 @@ class SpeedLimits:
             fx = min(fx, self.axles.lookup(self.axles.brake_n, v, v * v * kappa))
         d = (fx + self.resistance_n(v)) / m
         return min(d, self.a_brake_max_mps2)
+
+
+def budget_speed(kappa: np.ndarray, a_lat_mps2: float, a_lat_per_v2: float = 0.0) -> np.ndarray:
+    """Highest speed at each curvature under a lateral budget that grows with speed [m/s]:
+    ``v^2 |kappa| = a_lat (1 + a_lat_per_v2 v^2)`` (inf where the budget grows faster than the turn asks, or
+    for an infinite budget)."""
+    k = np.abs(np.asarray(kappa, dtype=float))
+    if not math.isfinite(a_lat_mps2):
+        return np.full(k.shape, np.inf)
+    den = k - a_lat_mps2 * a_lat_per_v2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den > 1e-12, np.sqrt(a_lat_mps2 / np.maximum(den, 1e-12)), np.inf)
 
 
 def downforce_per_v2(vehicle: VehicleParams) -> float:

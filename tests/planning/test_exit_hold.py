@@ -57,11 +57,15 @@ def test_the_steering_rate_bound_holds_with_a_budget_grown_by_the_downforce():
     kappa = np.interp(s, [0.0, 19.0, 21.0, 40.0], [0.1, 0.1, -0.1, -0.1])
     k_rate = _steer_rate_curvature(kappa, s, vp, 0.5, pp.lateral_accel_mps2, c)
     v_bound = 0.5 * vp.max_steer_rate_radps / vp.wheelbase_m / 0.1
-    limits = SpeedLimits.from_vehicle(vp, a_lat_max_mps2=pp.lateral_accel_mps2, v_max_mps=20.0, a_lat_per_v2=c)
+    limits = SpeedLimits.from_vehicle(
+        vp, a_lat_max_mps2=pp.lateral_accel_mps2, v_max_mps=20.0, a_lat_per_v2=c
+    )
     mid = (s > 19.2) & (s < 20.8)
     assert np.allclose(limits.lateral_limit(k_rate[mid]), v_bound, rtol=0.01)
     # steady turns: the rate bound adds nothing (its curvature is where the grown budget has no limit)
     steady = (s < 18.5) | (s > 21.5)
-    assert np.all(np.isinf(limits.lateral_limit(k_rate[steady])) | (limits.lateral_limit(k_rate[steady]) >= 20.0))
+    assert np.all(
+        np.isinf(limits.lateral_limit(k_rate[steady])) | (limits.lateral_limit(k_rate[steady]) >= 20.0)
+    )
     v = speed_profile(s, np.maximum(np.abs(kappa), k_rate), limits, v_start=8.0)
     assert np.all(v[mid] <= v_bound + 1e-6)

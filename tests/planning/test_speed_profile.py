@@ -119,7 +119,9 @@ def test_lateral_budget_grows_with_the_downforce_share(share: float):
     v0, v1 = plain.lateral_limit(kappa), grown.lateral_limit(kappa)
     assert np.allclose(v0**2 * kappa, 8.0)
     a_lat = v1**2 * kappa
-    assert np.allclose(a_lat, 8.0 * (1.0 + share * np.array([VP.downforce_n(v) for v in v1]) / (VP.mass_kg * G)))
+    assert np.allclose(
+        a_lat, 8.0 * (1.0 + share * np.array([VP.downforce_n(v) for v in v1]) / (VP.mass_kg * G))
+    )
     assert np.all(v1 > v0) and v1[0] / v0[0] > v1[-1] / v0[-1]  # the faster the turn, the more it gains
     # the tyres' friction still bounds it: 8 m/s^2 of 13.2 at standstill never passes the grown circle
     grip = 0.9 * VP.tyre.mu * (G + np.array([VP.downforce_n(v) for v in v1]) / VP.mass_kg)
@@ -175,8 +177,12 @@ def test_axle_limits_follow_the_controllers_split() -> None:
     # a 75 m launch planned with the load split is faster than with the fixed one, and at most the QSS
     s = np.arange(0.0, 75.25, 0.25)
     t = {
-        sp: lap_time_s(s, speed_profile(s, np.zeros(len(s)), SpeedLimits.from_vehicle(VP, axle_limits=True, split=sp),
-                                        v_start=0.0))
+        sp: lap_time_s(
+            s,
+            speed_profile(
+                s, np.zeros(len(s)), SpeedLimits.from_vehicle(VP, axle_limits=True, split=sp), v_start=0.0
+            ),
+        )
         for sp in ("load", "fixed")
     }
     t_qss = lap_time_s(s, speed_profile(s, np.zeros(len(s)), SpeedLimits.from_vehicle(VP), v_start=0.0))
