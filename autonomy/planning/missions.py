@@ -152,6 +152,8 @@ class _Plan:
     stop_s: float | None = None  # arc length where the car must stand still
     budgets: bool = True  # apply the planning acceleration budgets (exploration) or the grip share (raceline)
     grip_scale: float | None = None  # without budgets: the grip share (None: the raceline's)
+    # the curvature the speed profile sees (None: ``curvature``): the raceline's learnt grip scales it
+    speed_curvature: np.ndarray | None = None
     # the profile starts free instead of at the car's speed (a known steady line: the controller closes a speed
     # lost to the tyres' cornering drag instead of the target sinking with the car)
     v_start_free: bool = False
@@ -442,7 +444,7 @@ class MissionLogic(abc.ABC):
         ss = s[i0 : i_end + 1].copy()
         if stop_s is not None:
             ss[-1] = max(min(ss[-1], stop_s), ss[-2] + 1e-3)
-        kappa = plan.curvature
+        kappa = plan.curvature if plan.speed_curvature is None else plan.speed_curvature
         if plan.budgets:
             held = _exit_hold(kappa, self.pp.speed.exit_hold_m, self.pp.speed.ds_m)
             share = self.pp.speed.steer_rate_share
@@ -1120,6 +1122,8 @@ class TrackdriveMission(AutocrossMission):
         lap_done = self._count(inp)
         if lap_done:
             self._lap_m = 0.0
+            if self.raceline is not None:
+                self._learn()
         if lap_done and self.lap_loop is None and len(t) > 20:
             # the first lap's trajectory, from the line back to the line: a closed loop inside the track
             self.lap_loop = np.asarray(t)
@@ -1173,8 +1177,80 @@ class TrackdriveMission(AutocrossMission):
         self.race_v = race_v
         self.raceline = line
         self.race_left, self.race_right = left, right
+        n = len(line.xy)
+        self.race_grip = np.full(n, self.pp.raceline.grip_scale)  # the learnt grip share of each station
+        self._race_ceiling = np.full(n, np.inf)  # below the share at which the car left the line there
+        self._race_nrm = normals(line.xy, closed=True)
+        self._race_dev = np.full(n, np.nan)  # the car's largest offset from the line at each station this lap
+        self._race_clear = np.full(n, np.nan)  # the car's footprint's least clearance to a cone there this lap
         self._join = _join_offsets(
             line, inp, max(15.0, self.pp.raceline.join_s * max(inp.v_mps, 0.0)), self._path_curvature(inp)
+        )
+
+    def _clearance(self, inp: MissionInput) -> float:
+        """Least distance from the car's footprint (a rectangle about the wheelbase) to a cone's base in the
+        map [m] (inf without cones within 6 m; negative: touching)."""
+        cones = np.asarray(inp.cones_xy, float)
+        if len(cones) == 0:
+            return math.inf
+        vp = self.vp
+        c, s = math.cos(inp.yaw), math.sin(inp.yaw)
+        o = np.array([inp.x + vp.footprint_offset_m * c, inp.y + vp.footprint_offset_m * s])
+        d = cones - o
+        near = np.einsum("ij,ij->i", d, d) < 36.0
+        if not near.any():
+            return math.inf
+        d = d[near]
+        qx = np.maximum(np.abs(d[:, 0] * c + d[:, 1] * s) - 0.5 * vp.length_m, 0.0)
+        qy = np.maximum(np.abs(d[:, 1] * c - d[:, 0] * s) - 0.5 * vp.width_m, 0.0)
+        return float(np.min(np.hypot(qx, qy))) - _CONE_BASE_RADIUS_M
+
+    def _learn(self) -> None:
+        """After a lap on the raceline: more grip where the car kept to the line, less where it left it.
+
+        A station's grip share rises by ``learn_step`` (up to ``learn_max``) when the car's largest offset from
+        the line at it and over the ``learn_ahead_m`` after it stayed within ``learn_ok_m`` and its footprint
+        kept ``learn_clear_m`` from the cones, and falls by two steps (not below ``grip_scale``) when the offset
+        passed ``learn_bad_m`` or the clearance fell below half of ``learn_clear_m`` there: the speed into a
+        corner shows on its exit. Stations the car did not pass on the line this lap (the join) keep theirs. The profile is
+        rebuilt with the learnt shares.
+        """
+        rp = self.pp.raceline
+        dev, self._race_dev = self._race_dev, np.full(len(self._race_dev), np.nan)
+        clear, self._race_clear = self._race_clear, np.full(len(self._race_clear), np.nan)
+        line = self.raceline
+        if rp.learn_step <= 0.0 or line is None or not np.isfinite(dev).any():
+            return
+        n = len(dev)
+        ahead = int(round(rp.learn_ahead_m / (line.length_m / n)))
+        seen = np.isfinite(dev)
+        d = np.where(seen, dev, 0.0)
+        c = np.where(np.isfinite(clear), clear, np.inf)
+        blame, near, covered = d.copy(), c.copy(), seen.copy()
+        for k in range(1, ahead + 1):
+            blame = np.maximum(blame, np.roll(d, -k))
+            near = np.minimum(near, np.roll(c, -k))
+            covered |= np.roll(seen, -k)
+        g0 = rp.grip_scale
+        g = np.maximum(self.race_grip, g0)
+        up = covered & (blame <= rp.learn_ok_m) & (near >= rp.learn_clear_m)
+        down = covered & ((blame > rp.learn_bad_m) | (near < 0.5 * rp.learn_clear_m))
+        self._race_ceiling = np.where(down, np.minimum(self._race_ceiling, g - rp.learn_step), self._race_ceiling)
+        g = np.where(up, np.minimum(g + rp.learn_step, max(rp.learn_max, g0)), g)
+        g = np.where(down, g - 2.0 * rp.learn_step, g)
+        g = np.maximum(np.minimum(g, self._race_ceiling), g0)
+        self.race_grip = g
+        self.race_v = _raceline_speed(line, self.vp, self.pp, self.mp, g)
+        log.info(
+            "raceline learnt: grip share %.3f-%.3f (mean %.3f), %d stations up, %d down; worst offset %.2f m, "
+            "least cone clearance %.2f m",
+            float(g.min()),
+            float(g.max()),
+            float(g.mean()),
+            int(up.sum()),
+            int(down.sum()),
+            float(d.max()),
+            float(c.min()),
         )
 
     def _path_curvature(self, inp: MissionInput) -> float:
@@ -1234,7 +1310,12 @@ class TrackdriveMission(AutocrossMission):
         window, kappa = xy[idx], line.curvature[idx]
         if self._join is not None:
             window, kappa = self._joined(idx, back)
+        elif inp.driving:
+            off = abs(float(np.dot(p - xy[i], self._race_nrm[i])))
+            self._race_dev[i] = np.fmax(self._race_dev[i], off)
+            self._race_clear[i] = np.fmin(self._race_clear[i], self._clearance(inp))
         self._pre_stop(inp, window, back)
+        g0 = self.pp.raceline.grip_scale
         return _Plan(
             window,
             kappa,
@@ -1245,6 +1326,7 @@ class TrackdriveMission(AutocrossMission):
             v_end=float(self.race_v[idx[-1]]),
             v_ref=self.race_v[idx],
             budgets=False,
+            speed_curvature=kappa * (g0 / np.maximum(self.race_grip[idx], g0)),
         )
 
     def _joined(self, idx: np.ndarray, back: int) -> tuple[np.ndarray, np.ndarray]:
@@ -1315,16 +1397,28 @@ def _make_raceline(
     clear = point_distances(cones_xy, line.xy, closed=True)
     if len(clear) and float(np.min(clear)) < 0.5 * vp.width_m:
         raise RacelineError(f"raceline passes {float(np.min(clear)):.2f} m from a cone")
+    return line, _raceline_speed(line, vp, pp, mp), left, right
+
+
+def _raceline_speed(
+    line: Raceline, vp: VehicleParams, pp: PlanningParams, mp: MissionParams, grip: np.ndarray | None = None
+) -> np.ndarray:
+    """The raceline's closed speed profile at ``grip_scale`` of the tyres, or at a grip share per station
+    (``grip``, at least ``grip_scale``): its curvature scaled by ``grip_scale / grip`` asks each station's
+    lateral force of the friction circle at its own share, while braking and driving keep ``grip_scale``'s
+    limits (headroom for the controller)."""
+    g0 = pp.raceline.grip_scale
     limits = SpeedLimits.from_vehicle(
         vp,
         axle_limits=True,
         split=mp.torque_split or "fixed",
-        grip_scale=pp.raceline.grip_scale,
+        grip_scale=g0,
         v_max_mps=float(mp.max_speed_mps or 20.0),
         a_brake_max_mps2=pp.decel_mps2 * 1.5,
         combined=True,
     )
-    return line, speed_profile(line.s, line.curvature, limits, closed=True), left, right
+    kappa = line.curvature if grip is None else line.curvature * (g0 / np.maximum(grip, g0))
+    return speed_profile(line.s, kappa, limits, closed=True)
 
 
 def _join_offsets(
@@ -1366,6 +1460,7 @@ def _join_offsets(
 
 
 _JOIN_MAX_BEND = 0.3  # [1/m] the largest curvature difference a join starts with
+_CONE_BASE_RADIUS_M = 0.114  # a small cone's base (228 mm square) [m]
 _TAKE_MAX_LATERAL_MPS2 = 6.0  # the raceline takes over where the car corners at no more than this
 _TAKE_MAX_WAIT_S = 10.0  # and at the latest this long after it is ready
 

@@ -118,6 +118,47 @@ class RacelineParams(Params):
         "the first raceline window starts at the car's pose and merges into the line over this time at the "
         "car's speed (at least 15 m): no steering step where the car meets the line",
     )
+    learn_step: float = param(
+        0.02,
+        0.0,
+        0.1,
+        "",
+        "lap by lap, each raceline station's grip share rises by this where the car kept to the line on the "
+        "lap before (0: the whole race at grip_scale)",
+        tunable=True,
+    )
+    learn_max: float = param(
+        0.91, 0.3, 1.0, "", "the highest grip share the raceline learns (at least grip_scale)", tunable=True
+    )
+    learn_ok_m: float = param(
+        0.2, 0.0, 2.0, "m", "a station whose car kept within this of the line may take more grip", tunable=True
+    )
+    learn_bad_m: float = param(
+        0.35,
+        0.0,
+        2.0,
+        "m",
+        "where the car left the line by more than this, the grip share of the stations before falls back by "
+        "two steps (not below grip_scale)",
+        tunable=True,
+    )
+    learn_clear_m: float = param(
+        0.25,
+        0.0,
+        2.0,
+        "m",
+        "a station where the car's footprint came nearer a cone than this takes no more grip; nearer than half "
+        "of it, it falls back as for learn_bad_m",
+        tunable=True,
+    )
+    learn_ahead_m: float = param(
+        15.0,
+        0.0,
+        60.0,
+        "m",
+        "a deviation counts against the grip of the stations up to this far before it (the speed of a "
+        "corner's entry shows on its exit)",
+    )
 
 
 class SpeedParams(Params):

@@ -544,3 +544,101 @@ def test_trackdrive_takes_the_raceline_where_the_car_does_not_corner_hard(hard: 
         assert abs(t_taken - t_ready - _TAKE_MAX_WAIT_S) < 0.15
     else:
         assert t_taken - t_ready < _TAKE_MAX_WAIT_S and abs(v * r) <= 6.0
+
+
+def _race_on(name: str, laps: int, t_max: float):
+    """Trackdrive with the ideal follower: the mission and the time each lap was counted."""
+    tr = load(name)
+    logic = make_mission(Mission.TRACKDRIVE, MissionParams(laps=laps), PlanningParams(), VP)
+    car = IdealFollower(tr.start_xy[0], tr.start_xy[1], tr.start_yaw)
+    t, out, counted = 0.0, None, []
+    while t < t_max:
+        out = logic.update(MissionInput(t, car.x, car.y, car.yaw, car.v, tr.cones_xy, tr.colors, as_state=ASState.DRIVING))
+        if out.finished:
+            break
+        if len(counted) < out.laps:
+            counted.append(t)
+        car.move(out, 0.1)
+        t += 0.1
+    return logic, counted
+
+
+@needs_tracks
+def test_trackdrive_learns_more_grip_lap_by_lap_where_the_car_keeps_to_the_line():
+    """A car that follows the raceline exactly earns ``learn_step`` more grip share at every station per lap,
+    up to ``learn_max``: the profile rises, each station's lateral acceleration within its learnt share of the
+    friction circle, and the laps get faster."""
+    from autonomy.planning.missions import _raceline_speed
+    from autonomy.planning.speed_profile import G as G_
+
+    rp = PlanningParams().raceline
+    logic, counted = _race_on("eufs_sim/Hairpin_02_03_2023.csv", 7, 120.0)
+    assert len(counted) == 7 and logic.raceline is not None
+    assert np.allclose(logic.race_grip, rp.learn_max)
+    base = _raceline_speed(logic.raceline, VP, PlanningParams(), MissionParams())
+    v = logic.race_v
+    assert np.all(v >= base - 1e-9) and np.mean(v) > np.mean(base) + 0.1
+    a_lat = v**2 * np.abs(logic.raceline.curvature)
+    grip = rp.learn_max * VP.tyre.mu * (G_ + np.array([VP.downforce_n(x) for x in v]) / VP.mass_kg)
+    assert np.all(a_lat <= grip + 1e-6)
+    assert np.max(a_lat / grip) > 0.99  # the tightest corner at the learnt share
+    laps = np.diff(counted)
+    # the first raceline laps at grip_scale, the last ones at learn_max
+    assert laps[-1] < laps[1] - 0.05, laps
+
+
+@needs_tracks
+def test_trackdrive_learning_backs_off_where_the_car_left_the_line_and_stays_below():
+    """Where the car left the line by more than ``learn_bad_m`` the grip share of that station and of the
+    ``learn_ahead_m`` before it falls by two steps (not below ``grip_scale``) and never again rises past a step
+    below the share it failed at; stations the car did not pass on the line keep theirs."""
+    rp = PlanningParams().raceline
+    logic, _ = _race_on("eufs_sim/Hairpin_02_03_2023.csv", 10, 25.0)
+    assert logic.raceline is not None
+    n = len(logic.race_grip)
+    logic.race_grip[:] = rp.grip_scale
+    ds = logic.raceline.length_m / n
+    clean = np.full(n, 0.05)
+    for _ in range(2):
+        logic._race_dev = clean.copy()
+        logic._learn()
+    assert np.allclose(logic.race_grip, rp.grip_scale + 2 * rp.learn_step)
+    j = n // 2
+    ahead = int(round(rp.learn_ahead_m / ds))
+    dev = clean.copy()
+    dev[j] = rp.learn_bad_m + 0.2
+    # the car was not on the line over ahead + 5 stations (e.g. the join): the first 5 saw nothing in their window
+    dev[(j + n // 4 + np.arange(ahead + 5)) % n] = np.nan
+    unseen = (j + n // 4 + np.arange(5)) % n
+    logic._race_dev = dev
+    logic._learn()
+    blamed = np.zeros(n, bool)
+    blamed[(j - np.arange(ahead + 1)) % n] = True
+    g = logic.race_grip
+    assert np.allclose(g[blamed], rp.grip_scale)
+    assert np.allclose(g[unseen], rp.grip_scale + 2 * rp.learn_step)
+    assert np.allclose(g[(j + 1 + np.arange(10)) % n], rp.grip_scale + 3 * rp.learn_step)
+    # the blamed stations corner within grip_scale's share of the friction circle again
+    v = logic.race_v[blamed]
+    circle = VP.tyre.mu * (9.81 + np.array([VP.downforce_n(x) for x in v]) / VP.mass_kg)
+    assert np.all(v**2 * np.abs(logic.raceline.curvature[blamed]) <= rp.grip_scale * circle + 1e-6)
+    for _ in range(5):
+        logic._race_dev = clean.copy()
+        logic._learn()
+    assert np.allclose(logic.race_grip, np.where(blamed, rp.grip_scale + rp.learn_step, rp.learn_max))
+
+    # the footprint's clearance to the cones: nearer than learn_clear_m holds the share, nearer than half of it
+    # takes two steps back
+    logic.race_grip[:] = rp.grip_scale + 2 * rp.learn_step
+    logic._race_ceiling[:] = np.inf
+    k_hold, k_back = n // 4, (3 * n) // 4
+    clear = np.full(n, 1.0)
+    clear[k_hold] = 0.75 * rp.learn_clear_m
+    clear[k_back] = 0.25 * rp.learn_clear_m
+    logic._race_dev, logic._race_clear = clean.copy(), clear
+    logic._learn()
+    g = logic.race_grip
+    assert np.isclose(g[k_hold], rp.grip_scale + 2 * rp.learn_step)
+    assert np.isclose(g[(k_hold - ahead) % n], rp.grip_scale + 2 * rp.learn_step)
+    assert np.isclose(g[k_back], rp.grip_scale) and np.isclose(g[(k_back - ahead) % n], rp.grip_scale)
+    assert np.isclose(g[(k_back + 1) % n], rp.grip_scale + 3 * rp.learn_step)
