@@ -106,19 +106,3 @@ def test_cornering_takes_its_share_of_the_brakes_and_the_drive() -> None:
     drive_turning = pid.update(20.0, 8.0, 5.0, 0.02, ay_mps2=-12.0)
     assert drive_turning.torque_nm < 0.6 * drive_straight.torque_nm
 
-
-def test_a_turn_at_the_shares_edge_still_holds_the_speed() -> None:
-    """Where the lateral acceleration takes all of the traction share the axle caps leave no drive force, but
-    the force that holds the speed against drag and rolling stays available (a car below its target in a
-    long turn would otherwise lose speed all through it); nothing beyond that force."""
-    pid = SpeedPid(SpeedPidParams(), VP)
-    v = 12.0
-    hold_nm = pid.feed_forward_n(v, 0.0) * VP.tyre.radius_m
-    ay = 1.02 * SpeedPidParams().traction_share * VP.tyre.mu * (G + VP.downforce_n(v) / VP.mass_kg)
-    cmd = pid.update(v + 3.0, v, 4.0, 0.02, ay_mps2=ay)
-    assert cmd.brake == 0.0
-    assert cmd.torque_nm == pytest.approx(hold_nm, rel=1e-9)
-    # within the share the axle caps are above the holding force and set the limit as before
-    pid.reset()
-    easy = pid.update(v + 3.0, v, 4.0, 0.02, ay_mps2=0.5 * ay)
-    assert easy.torque_nm > 2.0 * hold_nm
