@@ -105,4 +105,3 @@ def test_cornering_takes_its_share_of_the_brakes_and_the_drive() -> None:
     pid.reset()
     drive_turning = pid.update(20.0, 8.0, 5.0, 0.02, ay_mps2=-12.0)
     assert drive_turning.torque_nm < 0.6 * drive_straight.torque_nm
-
