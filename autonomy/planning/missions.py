@@ -1182,7 +1182,7 @@ class TrackdriveMission(AutocrossMission):
         self._race_ceiling = np.full(n, np.inf)  # below the share at which the car left the line there
         self._race_nrm = normals(line.xy, closed=True)
         self._race_dev = np.full(n, np.nan)  # the car's largest offset from the line at each station this lap
-        self._race_clear = np.full(n, np.nan)  # the car's footprint's least clearance to a cone there this lap
+        self._race_clear = np.full(n, np.nan)  # its footprint's least clearance to a cone there this lap
         self._join = _join_offsets(
             line, inp, max(15.0, self.pp.raceline.join_s * max(inp.v_mps, 0.0)), self._path_curvature(inp)
         )
@@ -1235,7 +1235,9 @@ class TrackdriveMission(AutocrossMission):
         g = np.maximum(self.race_grip, g0)
         up = covered & (blame <= rp.learn_ok_m) & (near >= rp.learn_clear_m)
         down = covered & ((blame > rp.learn_bad_m) | (near < 0.5 * rp.learn_clear_m))
-        self._race_ceiling = np.where(down, np.minimum(self._race_ceiling, g - rp.learn_step), self._race_ceiling)
+        self._race_ceiling = np.where(
+            down, np.minimum(self._race_ceiling, g - rp.learn_step), self._race_ceiling
+        )
         g = np.where(up, np.minimum(g + rp.learn_step, max(rp.learn_max, g0)), g)
         g = np.where(down, g - 2.0 * rp.learn_step, g)
         g = np.maximum(np.minimum(g, self._race_ceiling), g0)

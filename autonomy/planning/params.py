@@ -131,7 +131,12 @@ class RacelineParams(Params):
         0.91, 0.3, 1.0, "", "the highest grip share the raceline learns (at least grip_scale)", tunable=True
     )
     learn_ok_m: float = param(
-        0.2, 0.0, 2.0, "m", "a station whose car kept within this of the line may take more grip", tunable=True
+        0.2,
+        0.0,
+        2.0,
+        "m",
+        "a station whose car kept within this of the line may take more grip",
+        tunable=True,
     )
     learn_bad_m: float = param(
         0.35,

@@ -480,7 +480,9 @@ def test_exploration_profile_brakes_in_a_turn_no_harder_than_the_axles_allow():
     xy = np.column_stack([np.cumsum(np.cos(yaw)) * ds, np.cumsum(np.sin(yaw)) * ds]) - [ds, 0.0]
     pp = PlanningParams()
     logic = make_mission(Mission.AUTOCROSS, MissionParams(), pp, VP)
-    inp = MissionInput(0.0, 0.0, 0.0, 0.0, 14.0, np.zeros((0, 2)), np.zeros(0, np.int8), as_state=ASState.DRIVING)
+    inp = MissionInput(
+        0.0, 0.0, 0.0, 0.0, 14.0, np.zeros((0, 2)), np.zeros(0, np.int8), as_state=ASState.DRIVING
+    )
     plan = _Plan(xy, kappa, v_cap=15.0, v_end=None)
     v = logic._speed(inp, plan)
     s_xy = arc_length(xy)
@@ -526,7 +528,15 @@ def test_trackdrive_takes_the_raceline_where_the_car_does_not_corner_hard(hard: 
     while t < 150.0 and taken is None:
         out = logic.update(
             MissionInput(
-                t, car.x, car.y, car.yaw, car.v, tr.cones_xy, tr.colors, as_state=ASState.DRIVING, yaw_rate=yaw_rate
+                t,
+                car.x,
+                car.y,
+                car.yaw,
+                car.v,
+                tr.cones_xy,
+                tr.colors,
+                as_state=ASState.DRIVING,
+                yaw_rate=yaw_rate,
             )
         )
         if t_ready is None and logic._race_ready is not None:
@@ -553,7 +563,9 @@ def _race_on(name: str, laps: int, t_max: float):
     car = IdealFollower(tr.start_xy[0], tr.start_xy[1], tr.start_yaw)
     t, out, counted = 0.0, None, []
     while t < t_max:
-        out = logic.update(MissionInput(t, car.x, car.y, car.yaw, car.v, tr.cones_xy, tr.colors, as_state=ASState.DRIVING))
+        out = logic.update(
+            MissionInput(t, car.x, car.y, car.yaw, car.v, tr.cones_xy, tr.colors, as_state=ASState.DRIVING)
+        )
         if out.finished:
             break
         if len(counted) < out.laps:
