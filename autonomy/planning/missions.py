@@ -1212,8 +1212,8 @@ class TrackdriveMission(AutocrossMission):
         the line at it and over the ``learn_ahead_m`` after it stayed within ``learn_ok_m`` and its footprint
         kept ``learn_clear_m`` from the cones, and falls by two steps (not below ``grip_scale``) when the offset
         passed ``learn_bad_m`` or the clearance fell below half of ``learn_clear_m`` there: the speed into a
-        corner shows on its exit. Stations the car did not pass on the line this lap (the join) keep theirs. The profile is
-        rebuilt with the learnt shares.
+        corner shows on its exit. Stations the car did not pass on the line this lap (the join) keep theirs. The
+        profile is rebuilt with the learnt shares.
         """
         rp = self.pp.raceline
         dev, self._race_dev = self._race_dev, np.full(len(self._race_dev), np.nan)
