@@ -1317,7 +1317,6 @@ class TrackdriveMission(AutocrossMission):
             self._race_dev[i] = np.fmax(self._race_dev[i], off)
             self._race_clear[i] = np.fmin(self._race_clear[i], self._clearance(inp))
         self._pre_stop(inp, window, back)
-        g0 = self.pp.raceline.grip_scale
         return _Plan(
             window,
             kappa,
@@ -1328,7 +1327,7 @@ class TrackdriveMission(AutocrossMission):
             v_end=float(self.race_v[idx[-1]]),
             v_ref=self.race_v[idx],
             budgets=False,
-            speed_curvature=kappa * (g0 / np.maximum(self.race_grip[idx], g0)),
+            speed_curvature=_learnt_curvature(kappa, self.race_grip[idx], self.pp.raceline.grip_scale),
         )
 
     def _joined(self, idx: np.ndarray, back: int) -> tuple[np.ndarray, np.ndarray]:
@@ -1419,8 +1418,14 @@ def _raceline_speed(
         a_brake_max_mps2=pp.decel_mps2 * 1.5,
         combined=True,
     )
-    kappa = line.curvature if grip is None else line.curvature * (g0 / np.maximum(grip, g0))
+    kappa = line.curvature if grip is None else _learnt_curvature(line.curvature, grip, g0)
     return speed_profile(line.s, kappa, limits, closed=True)
+
+
+def _learnt_curvature(kappa: np.ndarray, grip: np.ndarray, grip_scale: float) -> np.ndarray:
+    """The curvature a profile at ``grip_scale`` sees for stations learnt at ``grip`` (at least
+    ``grip_scale``): ``kappa * grip_scale / grip``, their lateral force at their own share."""
+    return kappa * (grip_scale / np.maximum(grip, grip_scale))
 
 
 def _join_offsets(
