@@ -8,15 +8,28 @@ State (path-error coordinates, base_link velocities):
     3 r      yaw rate [rad/s]
     4 delta  road-wheel steering angle [rad]
 
-Input: ``u = d delta / dt`` [rad/s]. Linear tyres with the cornering stiffness of the magic formula at the
-origin (``C = B C D``, ``D = mu F_z`` per axle). Along the horizon the speed follows the planned profile and
-the path curvature enters the heading-error dynamics (``d e_psi/dt = r - v kappa``), so each step has its own
-linear model (time varying). Steps are discretised with the trapezoidal (Tustin) rule, stable at any speed.
+Input: ``u = d delta / dt`` [rad/s]. Linear tyres; their cornering stiffness (``MpcParams.tyre_stiffness``):
 
-Cost: lateral and heading errors, the steering's distance from the steady-state steering of the path's
-curvature, and the steering rate; the last step's errors weigh ``terminal_weight`` more. Constraints: steering
-angle and rate limits. The QP's sparsity never changes, so each step only updates its numbers and OSQP warm
-starts from the previous solution.
+* ``origin`` (the default): the magic formula's at zero slip on the static loads (``C = B C D``,
+  ``D = mu F_z`` per axle). Cost: lateral and heading errors, the steering's distance from the steady-state
+  steering of the path's curvature, and the steering rate.
+* ``operating``: each step's secant stiffness where that step corners (:func:`operating_stiffness`): the
+  axle's lateral force in steady cornering on the path's curvature at the planned speed (``m v^2 kappa``,
+  yaw-balanced between the axles) over the slip angle that carries it, on the axle's load (downforce, the load
+  transfer of the planned speed's slope) and within what the braking or driving force leaves of its grip. The
+  heading error, lateral velocity, yaw rate and steering are costed off their values in steady cornering on
+  the path (side slip ``lr kappa - alpha_r``, yaw rate ``v kappa``, the kinematic steering plus the slip
+  angles' difference). Near the grip limit a tyre needs far more slip than its stiffness at the origin tells:
+  on an 8 m circle at 0.85 of the grip the car settles 2.5 cm wide of it with ``operating`` and 9 cm with
+  ``origin`` (12 cm against 2.5 at 0.9). Measured in closed loop (trackdrive, 10 laps, the 13 closed layouts,
+  seeds 0-4): best laps 0.44 % faster, but in two of the 65 runs the car slid where it braked into a turn at
+  the grip's edge and hit cones (the softer model steers harder to correct a slide), so it is not the default.
+
+The costs of the last step weigh ``terminal_weight`` more. Along the horizon the speed follows the planned
+profile and the path curvature enters the heading-error dynamics (``d e_psi/dt = r - v kappa``), so each step
+has its own linear model (time varying). Steps are discretised with the trapezoidal (Tustin) rule, stable at
+any speed. Constraints: steering angle and rate limits. The QP's sparsity never changes, so each step only
+updates its numbers and OSQP warm starts from the previous solution.
 """
 
 from __future__ import annotations
@@ -29,6 +42,8 @@ import osqp
 import scipy.sparse as sp
 
 from autonomy.control.params import MpcParams
+from autonomy.control.pure_pursuit import MAX_STEADY_UTILISATION
+from autonomy.estimation.tyres import inverse_magic_formula
 from autonomy.vehicle.params import VehicleParams
 
 NX, NU = 5, 1
@@ -52,11 +67,57 @@ class MpcResult:
 
 
 def cornering_stiffness(vehicle: VehicleParams) -> tuple[float, float]:
-    """Front and rear axle cornering stiffness [N/rad] of the magic formula at zero slip."""
+    """Front and rear axle cornering stiffness [N/rad] of the magic formula at zero slip (static loads)."""
     t = vehicle.tyre
     fz_f = vehicle.mass_kg * G * vehicle.front_mass_fraction
     fz_r = vehicle.mass_kg * G * (1.0 - vehicle.front_mass_fraction)
     return t.B * t.C * t.mu * fz_f, t.B * t.C * t.mu * fz_r
+
+
+_TABLE_U = np.linspace(0.0, MAX_STEADY_UTILISATION, 96)  # the axle's lateral force as a share of its grip
+
+
+def _secant_table(b: float, c: float, e: float) -> np.ndarray:
+    """``(u / alpha(u)) / (B C)`` on :data:`_TABLE_U`: the secant stiffness of the normalised magic formula
+    at the share ``u`` of the grip, over its slope at the origin (1 at ``u = 0``)."""
+    alpha = np.array([inverse_magic_formula(float(u), b, c, e)[0] for u in _TABLE_U[1:]])
+    return np.concatenate([[1.0], _TABLE_U[1:] / (alpha * b * c)])
+
+
+def operating_stiffness(
+    vehicle: VehicleParams,
+    v_mps: np.ndarray,
+    kappa_1pm: np.ndarray,
+    tables: tuple[np.ndarray, np.ndarray],
+    ax_mps2: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Front and rear secant cornering stiffness [N/rad] (each (n,)) cornering at ``v_mps`` on ``kappa_1pm``
+    while accelerating at ``ax_mps2`` (None: 0).
+
+    Each axle carries its yaw-balanced share of ``m v^2 |kappa|`` on its load (static share of weight and
+    downforce, plus the load transfer ``m a_x h / L``); its lateral capacity is what the longitudinal force
+    leaves of ``mu F_z`` (friction circle, the force split so that both axles use the same share, as the speed
+    controller's load split does). The stiffness is that force over the slip angle that carries it, capped at
+    ``MAX_STEADY_UTILISATION`` of the capacity (``tables``: :func:`_secant_table` of the front and rear tyre).
+    """
+    t = vehicle.tyre
+    m, wb = vehicle.mass_kg, vehicle.wheelbase_m
+    v = np.maximum(np.asarray(v_mps, dtype=float), 0.0)
+    ax = np.zeros(len(v)) if ax_mps2 is None else np.asarray(ax_mps2, dtype=float)
+    w = m * G + 0.5 * vehicle.air_density_kgpm3 * vehicle.cla_m2 * v * v
+    f_y = m * v * v * np.abs(np.asarray(kappa_1pm, dtype=float))
+    dfz = m * ax * vehicle.cog_height_m / wb
+    fz_f = np.maximum(w * vehicle.front_mass_fraction - dfz, 0.05 * w)
+    fz_r = np.maximum(w - fz_f, 0.05 * w)
+    # the share of each axle's friction the longitudinal force takes (drag helps braking, costs driving)
+    drag = 0.5 * vehicle.air_density_kgpm3 * vehicle.cda_m2 * v * v
+    u_x = np.minimum(np.abs(m * ax + drag) / (t.mu * (fz_f + fz_r)), MAX_STEADY_UTILISATION)
+    lat = np.sqrt(1.0 - u_x * u_x)
+    u_f = np.minimum(f_y * vehicle.lr_m / wb / (t.mu * fz_f * lat), MAX_STEADY_UTILISATION)
+    u_r = np.minimum(f_y * vehicle.lf_m / wb / (t.mu * fz_r * lat), MAX_STEADY_UTILISATION)
+    cf = t.B * t.C * t.mu * fz_f * lat * np.interp(u_f, _TABLE_U, tables[0])
+    cr = t.B * t.rear_B_factor * t.C * t.mu * fz_r * lat * np.interp(u_r, _TABLE_U, tables[1])
+    return cf, cr
 
 
 class LateralMpc:
@@ -67,6 +128,11 @@ class LateralMpc:
         self.vehicle = vehicle
         self.N = params.horizon
         self.cf, self.cr = cornering_stiffness(vehicle)
+        tyre = vehicle.tyre
+        self._tables = (
+            _secant_table(tyre.B, tyre.C, tyre.E),
+            _secant_table(tyre.B * tyre.rear_B_factor, tyre.C, tyre.E),
+        )
         self._build()
 
     # ------------------------------------------------------------------------------------- QP set-up
@@ -166,9 +232,14 @@ class LateralMpc:
 
     # ------------------------------------------------------------------------------------ the model
     def discretise(
-        self, v: np.ndarray, kappa: np.ndarray, dt: float
+        self,
+        v: np.ndarray,
+        kappa: np.ndarray,
+        dt: float,
+        stiffness: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Tustin discretisation of the error model at speeds ``v`` (N,) and curvatures ``kappa`` (N,).
+        """Tustin discretisation of the error model at speeds ``v`` (N,) and curvatures ``kappa`` (N,), each
+        step's tyres at their cornering stiffness ``(cf, cr)`` (each (N,); None: the stiffness at the origin).
 
         Returns:
             ``(Ad (N, 5, 5), Bd (N, 5), g (N, 5))`` with ``x_{k+1} = Ad x_k + Bd u_k + g``.
@@ -176,7 +247,7 @@ class LateralMpc:
         vp = self.vehicle
         m, iz = vp.mass_kg, vp.yaw_inertia_kgm2
         lf, lr = vp.lf_m, vp.lr_m
-        cf, cr = self.cf, self.cr
+        cf, cr = (np.full(len(v), self.cf), np.full(len(v), self.cr)) if stiffness is None else stiffness
         n = len(v)
         vm = np.maximum(v, self.params.min_speed_mps)
         A = np.zeros((n, NX, NX))
@@ -231,14 +302,30 @@ class LateralMpc:
         k = np.asarray(kappa, dtype=float)
         lim = vp.max_steer_rad
         x0 = np.array([e_y, e_psi, v_y, yaw_rate, max(-lim, min(lim, steer_rad))])
-        Ad, Bd, g = self.discretise(v, k, p.dt_s)
+        operating = p.tyre_stiffness == "operating"
+        if operating:
+            # each step's tyres where it corners, brakes or drives on the planned speed's slope
+            ax = np.gradient(v, p.dt_s) if len(v) > 1 else np.zeros(len(v))
+            cf, cr = operating_stiffness(vp, v, k, self._tables, ax)
+        else:
+            cf, cr = np.full(N, self.cf), np.full(N, self.cr)
+        Ad, Bd, g = self.discretise(v, k, p.dt_s, (cf, cr))
         vals = self._values(Ad, Bd)
         lo, hi = self._bounds(x0, g)
-        # steady-state steering of each station (kinematic plus understeer) as the steering's reference
-        k_us = vp.mass_kg / vp.wheelbase_m * (vp.lr_m / self.cf - vp.lf_m / self.cr)
-        d_ss = np.clip(np.arctan(vp.wheelbase_m * k) + k_us * v * v * k, -lim, lim)
+        # the steady-state steering of each station (kinematic plus the slip angles' difference) as the
+        # steering's reference; with ``operating`` the heading error, lateral velocity and yaw rate of steady
+        # cornering too (the CoG's side slip ``lr kappa - alpha_r``, ``v kappa``)
+        wb = vp.wheelbase_m
+        k_us = vp.mass_kg / wb * (vp.lr_m / cf - vp.lf_m / cr)
+        d_ss = np.clip(np.arctan(wb * k) + k_us * v * v * k, -lim, lim)
+        ref = np.zeros((N, NX))
+        ref[:, 4] = d_ss
+        if operating:
+            beta_ss = vp.lr_m * k - vp.mass_kg * vp.lf_m * v * v * k / (wb * cr)
+            ref[:, 1], ref[:, 2], ref[:, 3] = -beta_ss, v * beta_ss, v * k
         q = np.zeros(self.nz)
-        q[NX * np.arange(1, N + 1) + 4] = -self._w[NX * np.arange(1, N + 1) + 4] * d_ss
+        idx = NX * np.arange(1, N + 1)[:, None] + np.arange(NX)[None, :]
+        q[idx] = -self._w[idx] * ref
         self.solver.update(q=q, l=lo, u=hi, Ax=vals)
         res = self.solver.solve(raise_error=False)
         ok = res.info.status_val in (1, 2) and res.x is not None and bool(np.all(np.isfinite(res.x)))

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
+from pydantic import Field
+
 from autonomy.config import Params, param
 
 
@@ -46,6 +50,15 @@ class MpcParams(Params):
     r_steer_rate: float = param(0.5, 1e-4, 1e4, "s^2/rad^2", "weight of the steering rate", tunable=True)
     terminal_weight: float = param(5.0, 1.0, 100.0, "", "factor on the last step's errors")
     min_speed_mps: float = param(2.0, 0.5, 10.0, "m/s", "the model's speed floor (the dynamics are 1/v)")
+    tyre_stiffness: Literal["origin", "operating"] = Field(
+        default="origin",
+        description=(
+            "the model's cornering stiffness: 'origin' the magic formula's at zero slip, 'operating' each "
+            "step's secant stiffness where it corners, brakes or drives, with the states of steady cornering "
+            "as references (holds the line near the grip limit; in simulation it let the car slide in 2 of 65 "
+            "trackdrive runs: see autonomy/control/mpc.py)"
+        ),
+    )
 
 
 class ControlParams(Params):
