@@ -23,7 +23,8 @@ Input: ``u = d delta / dt`` [rad/s]. Linear tyres; their cornering stiffness (``
   on an 8 m circle at 0.85 of the grip the car settles 2.5 cm wide of it with ``operating`` and 9 cm with
   ``origin`` (12 cm against 2.5 at 0.9). Measured in closed loop (trackdrive, 10 laps, the 13 closed layouts,
   seeds 0-4): best laps 0.44 % faster, but in two of the 65 runs the car slid where it braked into a turn at
-  the grip's edge and hit cones (the softer model steers harder to correct a slide), so it is not the default.
+  the grip's edge and hit cones (in one the origin's MPC recovers from the same slide), so it is not the
+  default.
 
 The costs of the last step weigh ``terminal_weight`` more. Along the horizon the speed follows the planned
 profile and the path curvature enters the heading-error dynamics (``d e_psi/dt = r - v kappa``), so each step
