@@ -35,6 +35,7 @@ updates its numbers and OSQP warm starts from the previous solution.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -129,12 +130,16 @@ class LateralMpc:
         self.vehicle = vehicle
         self.N = params.horizon
         self.cf, self.cr = cornering_stiffness(vehicle)
-        tyre = vehicle.tyre
-        self._tables = (
+        self._build()
+
+    @functools.cached_property
+    def _tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """The front and rear tyre's :func:`_secant_table` (built on first use: only ``operating`` needs them)."""
+        tyre = self.vehicle.tyre
+        return (
             _secant_table(tyre.B, tyre.C, tyre.E),
             _secant_table(tyre.B * tyre.rear_B_factor, tyre.C, tyre.E),
         )
-        self._build()
 
     # ------------------------------------------------------------------------------------- QP set-up
     def _build(self) -> None:
