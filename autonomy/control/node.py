@@ -36,6 +36,9 @@ from autonomy.runtime import Node
 from autonomy.vehicle.params import VehicleParams
 
 _UNDERSTEER_MIN_GRIP_SHARE = 0.4  # the understeer lift needs this share of the grip in lateral acceleration
+# the lift holds the target at no less than this: a car at the lock at standstill (staged off its path) creeps
+# back onto it instead of waiting there for ever
+_UNDERSTEER_CREEP_MPS = 1.0
 
 
 class PathFollower:
@@ -184,7 +187,7 @@ class PathFollower:
             # understeer: the car corners hard and is off the path with the steering it needs past the front
             # tyres' window (more speed needs more lateral force and takes load off the front axle), or past
             # the steering lock (the car cannot turn tighter, more speed only widens its circle)
-            v_ref, a_ref = v, 0.0
+            v_ref, a_ref = min(v_ref, max(v, _UNDERSTEER_CREEP_MPS)), 0.0
             self.understeer_lifts += 1
         ax_load = self._load_transfer(state.ax, dt)
         lon = self.pid.update(

@@ -250,3 +250,17 @@ def test_car_off_a_local_path_at_the_steering_lock_gets_no_more_speed():
     cmd = rt.bus.latest(topics.CMD)
     assert cmd.target_speed_mps == pytest.approx(3.0)
     assert node.follower.understeer_lifts == 1
+
+
+def test_car_staged_off_its_path_at_the_lock_creeps_onto_it():
+    """Found on Hairpin (autocross, seed 2): staged 0.23 m off its first path and at full lock, the car was held
+    at its speed, 0, for the whole run. The lift holds a standing car at a creep instead."""
+    rt, node = make()
+    rt.bus.publish(topics.POSE, msgs.VehicleState(0.0, 0.0, -1.5, -0.8, 0.0, yaw_rate=0.0))
+    rt.bus.publish(topics.PATH, straight_path(0.0, speed=12.0))
+    rt.bus.publish(topics.AS_STATUS, msgs.ASStatus(0.0, ASState.DRIVING, None, EBSState.ARMED))
+    node.step(0.0)
+    cmd = rt.bus.latest(topics.CMD)
+    assert node.follower.understeer_lifts == 1
+    assert cmd.target_speed_mps == pytest.approx(1.0)
+    assert cmd.torque_nm > 0.0
