@@ -27,6 +27,8 @@ backtracking line search on the true cost, until it no longer falls.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from autonomy.planning.geometry import arc_length, normals, point_distances, resample, signed_offsets, smooth
@@ -60,6 +62,8 @@ def curvature_limited_path(
     speed_mps: float = 0.0,
     lateral_accel_mps2: float = 6.0,
     decel_mps2: float = 6.0,
+    limit: bool = True,
+    race: bool = False,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """A line inside the lane, continuing the previous plan, whose curvature stays under the limit where it can.
 
@@ -75,6 +79,11 @@ def curvature_limited_path(
         speed_mps: the car's speed; lateral_accel_mps2, decel_mps2: its budgets. Where the car cannot have
             braked to ``sqrt(lateral_accel / kappa)`` yet, the limit is the curvature it can take at the speed
             it can have there (no sharp swerve right in front of a fast car).
+        limit: bring the curvature under the limit (False: the centre path is steerable as it is; the line
+            starts from it).
+        race: then also cut the turns: the line lowers every curvature beyond
+            ``race_curvature_1pm`` within bounds that keep the race clearances (widened to take in the first
+            line where that one needs the lane's edge).
 
     Returns:
         ``(xy (K, 2), curvature (K,))`` of the line in the frame of the input, from the start of ``path_xy``;
@@ -145,8 +154,41 @@ def curvature_limited_path(
     tight = (hi - lo < _TIGHT_ROOM_M) & (lo < hi)
     if tight.any():
         cost.centre(tight, 0.5 * (lo + hi))
-    alpha = _descend(cost, ref, nrm, np.clip(alpha0, lo, hi), lo, hi, p.iterations)
+    alpha = np.clip(alpha0, lo, hi)
+    if limit:
+        alpha = _descend(cost, ref, nrm, alpha, lo, hi, p.iterations)
+    if race:
+        alpha = _race(cost, ref, nrm, alpha, limits, (left_c, right_c), p, keep=limit)
     return smooth(ref + nrm * alpha[:, None], ds_out_m, smoothing_m=0.03)
+
+
+def _race(
+    cost: _Cost,
+    ref: np.ndarray,
+    nrm: np.ndarray,
+    alpha: np.ndarray,
+    limits: Callable[[tuple[np.ndarray, np.ndarray]], tuple[np.ndarray, np.ndarray]],
+    clear: tuple[np.ndarray, np.ndarray],
+    p: LocalLineParams,
+    keep: bool,
+) -> np.ndarray:
+    """The line ``alpha`` with its turns cut: the curvature cap lowered to ``race_curvature_1pm`` and the bounds
+    those of the race clearances (blended from the inside to the outside one as the line's own are), widened to
+    take in ``alpha`` where it lies beyond them if ``keep`` (a line the car needs to steer through), else the
+    first guess clipped to them."""
+    extra_in = max(p.race_clearance_m - p.clearance_m, 0.0)
+    extra_out = max(p.race_outside_clearance_m - p.outside_clearance_m, 0.0)
+    grow = np.clip((clear[0] - p.clearance_m) / max(p.outside_clearance_m - p.clearance_m, 1e-6), 0.0, 1.0)
+    grow_r = np.clip((clear[1] - p.clearance_m) / max(p.outside_clearance_m - p.clearance_m, 1e-6), 0.0, 1.0)
+    left_c = clear[0] + extra_in + (extra_out - extra_in) * grow
+    right_c = clear[1] + extra_in + (extra_out - extra_in) * grow_r
+    lo, hi = limits((left_c, right_c))
+    if keep:
+        lo, hi = np.minimum(lo, alpha), np.maximum(hi, alpha)
+    else:
+        alpha = np.clip(alpha, lo, hi)
+    cost.cap = np.minimum(cost.cap, p.race_curvature_1pm)
+    return _descend(cost, ref, nrm, alpha, lo, hi, p.iterations)
 
 
 def _descend(

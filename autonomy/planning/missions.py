@@ -324,6 +324,7 @@ class MissionLogic(abc.ABC):
                 speed_mps=max(inp.v_mps, 0.0),
                 seen_xy=inp.seen_xy,
                 seen_colors=inp.seen_colors,
+                cut_turns=self.mp.cut_turns,
             )
 
         res = plan(previous)

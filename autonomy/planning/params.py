@@ -90,6 +90,15 @@ class LocalLineParams(Params):
     )
     ds_m: float = param(1.0, 0.3, 5.0, "m", "station spacing of the optimisation")
     iterations: int = param(8, 1, 50, "", "most Gauss-Newton steps")
+    race_curvature_1pm: float = param(
+        0.08, 0.0, 2.0, "1/m", "a mission that cuts its turns lowers the curvature beyond this where the lane has room"
+    )
+    race_clearance_m: float = param(
+        1.3, 0.5, 3.0, "m", "distance the cut keeps to the boundary lines and cones (more than clearance_m)"
+    )
+    race_outside_clearance_m: float = param(
+        1.5, 0.5, 3.0, "m", "the same on the outside of a turn"
+    )
 
 
 class RacelineParams(Params):
@@ -276,6 +285,14 @@ class MissionParams(Params):
             "closed raceline and pure pursuit on the local paths of exploration and stopping (the MPC's linear "
             "model follows a smooth known line best; pure pursuit's steady-turn geometry copes better with a "
             "path replanned at 10 Hz through tight hairpins)"
+        ),
+    )
+    cut_turns: bool = Field(
+        default=False,
+        description=(
+            "the local path cuts its turns inside the lane (planning.local_line.race_*: lower curvature, wider "
+            "clearances) instead of keeping to the lane's centre, where that is steerable; the speed of "
+            "autocross, whose one lap is explored"
         ),
     )
     torque_split: Literal["fixed", "load"] | None = Field(

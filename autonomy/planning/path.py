@@ -109,6 +109,7 @@ def plan_path(
     speed_mps: float = 0.0,
     seen_xy: np.ndarray | None = None,
     seen_colors: np.ndarray | None = None,
+    cut_turns: bool = False,
 ) -> PlannedPath:
     """Plan the centre path ahead of the car from the cones around it.
 
@@ -124,6 +125,9 @@ def plan_path(
         speed_mps: the car's speed; such a path swerves no harder than the car can at the speed it can have.
         seen_xy, seen_colors: (K, 2) / (K,) more cones, seen but not yet mapped (a SLAM map ends short of what
             the sensors see): they count for ``lane_m`` only, not for the path (ignored if malformed).
+        cut_turns: where the lane leaves room and its centre is steerable, the path cuts the turns inside it
+            (:func:`autonomy.planning.local_line.curvature_limited_path` with ``race``: curvature lowered beyond
+            ``params.local_line.race_curvature_1pm``, ``race_clearance_m`` kept to the lane's edges and cones).
 
     Returns:
         A :class:`PlannedPath` in the frame of the input. ``valid`` is false (with ``reason``) for fewer than
@@ -175,7 +179,7 @@ def plan_path(
     lane_cols = _sides_from(cones, cols, side_cols, prev) if prev is not None else side_cols
     lane = delaunay_centerline(cones, lane_cols, pos, yaw, p.horizon_m, p.centerline)
     if lane.ok:
-        res = _finish(lane, cones, pos, yaw, p, prev, v0)
+        res = _finish(lane, cones, pos, yaw, p, prev, v0, cut_turns)
         if res.valid:
             # the lane ends where the camera's colours end, short of the cones the car sees: how far it goes on
             # through the uncoloured cones beyond (the car need only stop within the known lane)
@@ -183,7 +187,7 @@ def plan_path(
             more = ext_cols == _UNKNOWN
             more[len(cones) :] = True
             if _more_beyond(res.xy, ext_cones, more, p.boundaries.max_gap_m):
-                res = _extended(res, cones, ext_cones, ext_cols, pos, yaw, p, prev, v0)
+                res = _extended(res, cones, ext_cones, ext_cols, pos, yaw, p, prev, v0, cut_turns)
         if res.valid and res.length_m >= 0.6 * reach:
             return res
         if res.valid:
@@ -194,7 +198,7 @@ def plan_path(
         reasons.append(f"centerline: {lane.reason}")
     lane_b = grow_boundaries(cones, side_cols, pos, yaw, p.horizon_m, p.boundaries)
     if lane_b.ok:
-        res_b = _finish(lane_b, cones, pos, yaw, p, prev, v0)
+        res_b = _finish(lane_b, cones, pos, yaw, p, prev, v0, cut_turns)
         if res_b.valid and best is None and prev is not None:
             # the colour-aware lane failed for this frame (a kink in it, a cone misread): a colour-free lane
             # that goes elsewhere than the plan the car is on is more likely a wrong lane than a new track (on
@@ -288,6 +292,7 @@ def _extended(
     p: PlanningParams,
     prev: np.ndarray | None,
     v0: float,
+    cut_turns: bool = False,
 ) -> PlannedPath:
     """``res`` with ``lane_m`` and ``lane_curvature_1pm`` of the colour-aware lane continued beyond its end
     through ``cones`` (``res_cones``, the ones ``res`` was planned on, then the seen ones) with the uncoloured
@@ -318,7 +323,7 @@ def _extended(
     lane2 = delaunay_centerline(cones, cols2, pos, yaw, p.horizon_m, p.centerline)
     if not lane2.ok:
         return res
-    res2 = _finish(lane2, cones, pos, yaw, p, prev, v0)
+    res2 = _finish(lane2, cones, pos, yaw, p, prev, v0, cut_turns)
     if not res2.valid or res2.length_m < res.length_m + 1.0:
         return res
     if float(np.max(point_distances(res.xy, res2.xy))) > _EXTEND_AGREE_M:
@@ -368,18 +373,14 @@ def _narrowest(left: np.ndarray, right: np.ndarray) -> float:
     return min(gaps)
 
 
-def _needs_line(
-    centre: np.ndarray,
-    kappa: np.ndarray,
-    s: np.ndarray,
-    pos: np.ndarray,
-    previous: np.ndarray | None,
-    p: LocalLineParams,
-) -> bool:
-    """The centre path is sharper than ``p.trigger_curvature_1pm`` beyond its first metre, or the previous path
-    (the one the car follows) is more than ``p.trigger_offset_m`` off it beside the car."""
-    if np.any((np.abs(kappa) > p.trigger_curvature_1pm) & (s > 1.0)):
-        return True
+def _too_sharp(kappa: np.ndarray, s: np.ndarray, p: LocalLineParams) -> bool:
+    """The centre path is sharper than ``p.trigger_curvature_1pm`` beyond its first metre."""
+    return bool(np.any((np.abs(kappa) > p.trigger_curvature_1pm) & (s > 1.0)))
+
+
+def _off_centre(centre: np.ndarray, pos: np.ndarray, previous: np.ndarray | None, p: LocalLineParams) -> bool:
+    """The previous path (the one the car follows) is more than ``p.trigger_offset_m`` off the centre path beside
+    the car."""
     if previous is None or len(previous) < 2:
         return False
     d = previous - pos
@@ -395,8 +396,9 @@ def _finish(
     p: PlanningParams,
     previous: np.ndarray | None = None,
     speed_mps: float = 0.0,
+    cut_turns: bool = False,
 ) -> PlannedPath:
-    """Smooth, resample and check a lane estimate."""
+    """Smooth, resample and check a lane estimate (``cut_turns``: see :func:`plan_path`)."""
     c = lane.centre
     t0 = c[1] - c[0]
     n0 = math.hypot(t0[0], t0[1])
@@ -415,7 +417,11 @@ def _finish(
     s = s_centre = arc_length(xy)
     width = _median(lane.width) if len(lane.width) else 3.5
     narrow = _narrowest(lane.left, lane.right) < p.local_line.narrow_width_m
-    if narrow or _needs_line(centre, kappa, s, pos, previous, p.local_line):
+    sharp = _too_sharp(kappa, s, p.local_line)
+    limit = narrow or sharp or _off_centre(centre, pos, previous, p.local_line)
+    # turns are cut where the lane has room and the centre is steerable (a hairpin's line is the limit's)
+    race = cut_turns and not narrow and not sharp
+    if limit or race:
         # a centre path sharper than the car can steer, a car that follows a line off it, or a lane so narrow
         # that the car belongs in the middle of its room: a line that uses the width of the lane (outside,
         # apex, outside) and continues the one the car is on
@@ -432,6 +438,8 @@ def _finish(
             speed_mps=speed_mps,
             lateral_accel_mps2=p.lateral_accel_mps2,
             decel_mps2=p.decel_mps2,
+            limit=limit and not race,
+            race=race,
         )
         if line is not None and len(line[0]) >= 2:
             xy, kappa = line

@@ -73,7 +73,8 @@ def test_without_the_line_the_path_ends_before_the_hairpin():
 
 
 def test_gentle_track_keeps_the_centre_path():
-    """A 10 m radius bend is within the car's reach: no line, the path is the one without it."""
+    """A 10 m radius bend is within the car's reach: no line (turns are not cut unless asked), the path is the
+    one without it."""
     _, cones, colors = bend(1.5, 10.0, 3.5, spacing=4.0)
     res = plan_path(cones, colors, np.array([-10.0, 0.0]), 0.0)
     p = PlanningParams()
@@ -81,6 +82,38 @@ def test_gentle_track_keeps_the_centre_path():
     centre = plan_path(cones, colors, np.array([-10.0, 0.0]), 0.0, p)
     assert res.valid and res.length_m > 30.0
     assert res.xy.shape == centre.xy.shape and np.array_equal(res.xy, centre.xy)
+
+
+def test_cut_turns_lower_the_curvature_and_keep_the_race_clearance():
+    """A 90 degree bend of 10 m centre radius in a 6 m lane: with ``cut_turns`` the path uses the lane's width
+    (outside, apex, outside), so its sharpest curvature falls below the centre's 0.1 1/m (towards
+    ``race_curvature_1pm``, 0.08), and it keeps ``race_clearance_m`` to every cone; it still starts at the car."""
+    _, cones, colors = bend(math.pi / 2, 10.0, 6.0, spacing=3.0)
+    car = np.array([-15.0, 0.0])
+    p = PlanningParams()
+    centre = plan_path(cones, colors, car, 0.0, p)
+    cut = plan_path(cones, colors, car, 0.0, p, cut_turns=True)
+    assert centre.valid and cut.valid, (centre.reason, cut.reason)
+    assert cut.length_m > 25.0 and turned(cut.xy) > 1.0
+    k_centre = float(np.max(np.abs(centre.curvature)))
+    k_cut = float(np.max(np.abs(cut.curvature[arc_length(cut.xy) > 1.0])))
+    assert k_centre > 0.09 and k_cut < 0.85 * k_centre
+    # the apex: the cut line passes nearer the inside (left, blue) cones than the centre does
+    blue = cones[colors == BLUE]
+    assert float(np.min(point_distances(blue, cut.xy))) < float(np.min(point_distances(blue, centre.xy))) - 0.3
+    assert float(np.min(point_distances(cones, cut.xy))) > p.local_line.race_clearance_m - 0.05
+    assert float(np.min(np.hypot(*(cut.xy - car).T))) < 0.3
+
+
+def test_cut_turns_keep_a_narrow_lane_in_its_middle():
+    """A 2.6 m lane (narrower than ``narrow_width_m``) has no room to cut a turn: the path is the same as
+    without ``cut_turns``."""
+    _, cones, colors = bend(1.2, 12.0, 2.6, spacing=2.5)
+    car = np.array([-15.0, 0.0])
+    a = plan_path(cones, colors, car, 0.0)
+    b = plan_path(cones, colors, car, 0.0, cut_turns=True)
+    assert a.valid and b.valid
+    assert np.allclose(a.xy, b.xy)
 
 
 def test_narrow_gap_is_passed_nearer_its_middle():

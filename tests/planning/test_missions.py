@@ -654,3 +654,21 @@ def test_trackdrive_learning_backs_off_where_the_car_left_the_line_and_stays_bel
     assert np.isclose(g[(k_hold - ahead) % n], rp.grip_scale + 2 * rp.learn_step)
     assert np.isclose(g[k_back], rp.grip_scale) and np.isclose(g[(k_back - ahead) % n], rp.grip_scale)
     assert np.isclose(g[(k_back + 1) % n], rp.grip_scale + 3 * rp.learn_step)
+
+
+@needs_tracks
+@pytest.mark.slow
+def test_autocross_that_cuts_its_turns_is_faster_and_keeps_off_the_cones():
+    """``cut_turns`` (autocross's default): the local path cuts the turns inside the lane, so the same lap is
+    driven faster, and the path keeps more than half the car's width from every cone."""
+    tr = load("pacsim/FSG21.yaml")
+    times, near = {}, {}
+    for cut in (False, True):
+        logic, car, out, t = drive(Mission.AUTOCROSS, tr, MissionParams(cut_turns=cut), 120.0)
+        assert out.finished and out.laps == 1
+        times[cut] = t
+        xy = np.array([(x, y) for x, y, *_ in car.log])
+        d = np.hypot(xy[:, None, 0] - tr.cones_xy[None, :, 0], xy[:, None, 1] - tr.cones_xy[None, :, 1])
+        near[cut] = float(d.min())
+    assert times[True] < 0.97 * times[False]
+    assert near[True] > 0.5 * VP.width_m + 0.1
