@@ -35,7 +35,7 @@ def percentiles(samples: list[tuple[float, float]]) -> str:
 
 
 def time_plans(
-    track, colors: np.ndarray, params: PlanningParams, repeat: int
+    track, colors: np.ndarray, params: PlanningParams, repeat: int, cut_turns: bool = False
 ) -> tuple[list[tuple[float, float]], int]:
     """plan_path on the whole map from poses every ~2 m along the centreline: (wall, cpu) seconds per call."""
     c = track.centerline
@@ -44,7 +44,7 @@ def time_plans(
     for _ in range(repeat):
         for i in range(0, len(c), 4):
             t0, c0 = time.perf_counter(), time.process_time()
-            res = plan_path(track.cones_xy, colors, c[i], h[i], params)
+            res = plan_path(track.cones_xy, colors, c[i], h[i], params, cut_turns=cut_turns)
             samples.append((time.perf_counter() - t0, time.process_time() - c0))
             valid += res.valid
     return samples, valid
@@ -85,6 +85,14 @@ def main() -> None:
             f"plan_path colour   {name:28s} {len(tr.cones_xy):4d} cones  {percentiles(samples)}  "
             f"valid {valid / len(samples):.0%}"
         )
+    print("# plan_path with cut_turns (autocross: every lane with room gets the turn-cutting line)")
+    for name in ("pacsim/FSO20.yaml", "pacsim/FSG21.yaml", "fssim/thin.yaml"):
+        tr = load_track(tracks / name)
+        samples, valid = time_plans(tr, tr.colors, params, args.repeat, cut_turns=True)
+        print(
+            f"plan_path cut turns {name:27s} {len(tr.cones_xy):4d} cones  {percentiles(samples)}  "
+            f"valid {valid / len(samples):.0%}"
+        )
     print("# minimum-curvature raceline and QSS limit lap time (full grip), closed layouts")
     rp = RacelineParams()
     for path in sorted(tracks.glob("*/*")):
@@ -115,6 +123,14 @@ def main() -> None:
     verdict = "met" if min(wall, cpu) <= 2.0 else "missed"
     print(
         f"plan_path median on {len(tr.cones_xy)} cones: wall {wall:.3f} ms, cpu {cpu:.3f} ms (target <= 2 ms: {verdict})"
+    )
+    samples, _ = time_plans(tr, tr.colors, params, args.repeat, cut_turns=True)
+    wall = statistics.median(w for w, _ in samples) * 1e3
+    cpu = statistics.median(c for _, c in samples) * 1e3
+    verdict = "met" if min(wall, cpu) <= 2.0 else "missed"
+    print(
+        f"plan_path median on {len(tr.cones_xy)} cones with cut_turns: wall {wall:.3f} ms, cpu {cpu:.3f} ms "
+        f"(target <= 2 ms: {verdict})"
     )
 
 

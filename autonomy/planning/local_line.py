@@ -99,8 +99,7 @@ def curvature_limited_path(
     if m < 5:
         return None
     nrm = normals(ref)
-    polys = [_as_poly(left), _as_poly(right)]
-    obstacles = _obstacles(left, right, cones_xy)
+    sides = _Sides(ref, nrm, [_as_poly(left), _as_poly(right)], _obstacles(left, right, cones_xy))
     s = arc_length(ref)
     pos = np.asarray(position, dtype=float).reshape(1, 2)
     s_car, lat_car = signed_offsets(pos, ref)
@@ -116,7 +115,7 @@ def curvature_limited_path(
     pinned = np.flatnonzero(stitched)
 
     def limits(clear: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        lo, hi = _bounds(ref, nrm, polys, obstacles, clear, 0.5 * width_m)
+        lo, hi = _bounds(sides, clear, 0.5 * width_m)
         # a car nearer the cones than the clearance: the bounds widen to where it is, and close in ahead of it,
         # first along a parabola (linearly from the car they would kink the line at it, sharper than the car
         # can steer, and pure pursuit, aiming short at the kink, would not turn in)
@@ -274,6 +273,7 @@ class _Cost:
         self.S = _SMOOTH * (D.T / np.maximum(seg, 1e-6)) @ D
         self.S[np.diag_indices(m)] += _REGULARISE
         self.lin = np.zeros(m)
+        self.active: tuple[np.ndarray, np.ndarray] | None = None  # the last step's active set (warm start)
 
     def centre(self, where: np.ndarray, target: np.ndarray) -> None:
         """Pull the shifts of the stations ``where`` to ``target`` (the middle of their room) instead of 0."""
@@ -312,7 +312,8 @@ class _Cost:
             JW = J.T * (_PENALTY * self.w[over])
             H += JW @ J
             g -= JW @ (k - np.sign(k) * self.cap[over])
-        return _box_qp(H, g, lo - alpha, hi - alpha)
+        x, self.active = _box_qp(H, g, lo - alpha, hi - alpha, start=self.active)
+        return x
 
 
 def _as_poly(points: np.ndarray) -> np.ndarray:
@@ -350,13 +351,21 @@ def _ray_distance(p: np.ndarray, d: np.ndarray, poly: np.ndarray) -> np.ndarray:
     return np.min(np.where(hit, t, np.inf), axis=1)
 
 
+class _Sides:
+    """Where the lane's edges and obstacles lie from each station: along each normal the distance to the
+    boundary polyline on either side (inf where it misses), and every obstacle point's offset along the
+    station's tangent and normal (computed once, for every set of clearances)."""
+
+    def __init__(self, ref: np.ndarray, nrm: np.ndarray, polys: list[np.ndarray], obstacles: np.ndarray) -> None:
+        tan = np.column_stack([nrm[:, 1], -nrm[:, 0]])
+        rel = obstacles[None, :, :] - ref[:, None, :]
+        self.along = np.einsum("mkj,mj->mk", rel, tan)
+        self.across = np.einsum("mkj,mj->mk", rel, nrm)
+        self.rays = (_ray_distance(ref, nrm, polys[0]), _ray_distance(ref, -nrm, polys[1]))
+
+
 def _bounds(
-    ref: np.ndarray,
-    nrm: np.ndarray,
-    polys: list[np.ndarray],
-    obstacles: np.ndarray,
-    clearance: tuple[np.ndarray, np.ndarray],
-    half_width: float,
+    sides: _Sides, clearance: tuple[np.ndarray, np.ndarray], half_width: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Range ``[lo, hi]`` of the shift along each normal that keeps the clearance to the lane's edges.
 
@@ -369,13 +378,9 @@ def _bounds(
     Args:
         clearance: ``(left (M,), right (M,))`` clearance of each station on either side [m].
     """
-    tan = np.column_stack([nrm[:, 1], -nrm[:, 0]])
-    rel = obstacles[None, :, :] - ref[:, None, :]
-    along = np.einsum("mkj,mj->mk", rel, tan)
-    across = np.einsum("mkj,mj->mk", rel, nrm)
+    along, across = sides.along, sides.across
     out = []
-    for poly, sign, c in ((polys[0], 1.0, clearance[0]), (polys[1], -1.0, clearance[1])):
-        w_ray = _ray_distance(ref, sign * nrm, poly)
+    for w_ray, sign, c in ((sides.rays[0], 1.0, clearance[0]), (sides.rays[1], -1.0, clearance[1])):
         hit = np.isfinite(w_ray)
         lim = np.where(hit, w_ray - c, np.maximum(half_width - c, 0.0))
         reach = np.where(hit, w_ray + 0.01, max(half_width, _MISS_REACH_M))
@@ -420,14 +425,26 @@ def _menger(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     return 2.0 * cross / np.maximum(den, 1e-12)
 
 
-def _box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_passes: int = 25) -> np.ndarray:
-    """Minimise ``x^T H x / 2 - g^T x`` over ``lo <= x <= hi`` (H positive definite) with an active set."""
+def _box_qp(
+    H: np.ndarray,
+    g: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    max_passes: int = 25,
+    start: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Minimise ``x^T H x / 2 - g^T x`` over ``lo <= x <= hi`` (H positive definite) with an active set, from the
+    active set ``start`` (``(at_lo, at_hi)`` masks) if given; returns the minimiser and its active set."""
     m = len(g)
     fixed_lo = lo >= hi  # a pinned or collapsed variable stays where it is
     x = np.clip(np.zeros(m), lo, hi)
-    # start from the bounds that x = 0 touches and the descent direction presses against
-    at_lo = (x <= lo + 1e-12) & (g < 0.0) & ~fixed_lo
-    at_hi = (x >= hi - 1e-12) & (g > 0.0) & ~fixed_lo
+    if start is not None:
+        # the active set of the previous solve (a Gauss-Newton step's changes little from the last one's)
+        at_lo, at_hi = start[0] & ~fixed_lo, start[1] & ~fixed_lo & ~start[0]
+    else:
+        # start from the bounds that x = 0 touches and the descent direction presses against
+        at_lo = (x <= lo + 1e-12) & (g < 0.0) & ~fixed_lo
+        at_hi = (x >= hi - 1e-12) & (g > 0.0) & ~fixed_lo
     for _ in range(max_passes):
         act = at_lo | at_hi | fixed_lo
         x = np.where(at_lo, lo, np.where(at_hi, hi, x))
@@ -449,4 +466,4 @@ def _box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_pa
             break
         k = int(np.argmax(np.where(release, np.abs(grad), -1.0)))
         at_lo[k] = at_hi[k] = False
-    return np.clip(x, lo, hi)
+    return np.clip(x, lo, hi), (at_lo, at_hi)

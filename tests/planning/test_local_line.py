@@ -267,7 +267,9 @@ def test_box_qp_matches_a_general_solver(seed: int):
     lo, hi = -rng.uniform(0.0, 1.0, m), rng.uniform(0.0, 1.0, m)
     lo[rng.random(m) < 0.3] = 0.0
     hi[2] = lo[2] = 0.0
-    x = _box_qp(H, g, lo, hi)
+    x, (at_lo, at_hi) = _box_qp(H, g, lo, hi)
+    # from any starting active set (a warm start, here a random one) the same optimum
+    x_warm, _ = _box_qp(H, g, lo, hi, start=(rng.random(m) < 0.5, rng.random(m) < 0.5))
     ref = minimize(
         lambda v: 0.5 * v @ H @ v - g @ v,
         np.zeros(m),
@@ -278,6 +280,10 @@ def test_box_qp_matches_a_general_solver(seed: int):
     )
     assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)
     assert 0.5 * x @ H @ x - g @ x <= ref.fun + 1e-7
+    assert np.all(x_warm >= lo - 1e-12) and np.all(x_warm <= hi + 1e-12)
+    assert 0.5 * x_warm @ H @ x_warm - g @ x_warm <= ref.fun + 1e-7
+    # the active set returned is the bounds the optimum lies on
+    assert np.all(np.abs(x[at_lo] - lo[at_lo]) < 1e-9) and np.all(np.abs(x[at_hi] - hi[at_hi]) < 1e-9)
 
 
 def test_short_or_bad_paths_give_no_line():
