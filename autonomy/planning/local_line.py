@@ -64,6 +64,7 @@ def curvature_limited_path(
     decel_mps2: float = 6.0,
     limit: bool = True,
     race: bool = False,
+    stitch_m: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """A line inside the lane, continuing the previous plan, whose curvature stays under the limit where it can.
 
@@ -84,6 +85,7 @@ def curvature_limited_path(
         race: then also cut the turns: the line lowers every curvature beyond
             ``race_curvature_1pm`` within bounds that keep the race clearances (widened to take in the first
             line where that one needs the lane's edge).
+        stitch_m: how far past the car the line keeps the previous one (None: ``params.stitch_m``).
 
     Returns:
         ``(xy (K, 2), curvature (K,))`` of the line in the frame of the input, from the start of ``path_xy``;
@@ -105,7 +107,8 @@ def curvature_limited_path(
     s_car, lat_car = signed_offsets(pos, ref)
     sc = float(s_car[0])
     # at least two stations: the line keeps the previous one's direction as well as its place
-    stitched = (s >= sc - p.ds_m) & (s <= sc + max(p.stitch_m, p.ds_m))
+    stitch_m = p.stitch_m if stitch_m is None else stitch_m
+    stitched = (s >= sc - p.ds_m) & (s <= sc + max(stitch_m, p.ds_m))
     start = stitch_offsets(
         ref[stitched], nrm[stitched], previous, pos[0], float(lat_car[0]), p.stitch_tolerance_m
     )

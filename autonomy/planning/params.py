@@ -97,7 +97,16 @@ class LocalLineParams(Params):
         1.3, 0.5, 3.0, "m", "distance the cut keeps to the boundary lines and cones (more than clearance_m)"
     )
     race_outside_clearance_m: float = param(
-        1.5, 0.5, 3.0, "m", "the same on the outside of a turn"
+        1.7, 0.5, 3.0, "m", "the same on the outside of a turn"
+    )
+    race_stitch_m: float = param(
+        3.0,
+        0.0,
+        10.0,
+        "m",
+        "a mission that cuts its turns keeps the previous line up to this far past the car (stitch_m for the "
+        "others): the cut moves as the lane ahead comes into view, and a line that changed under the car at once "
+        "left it turning the old way",
     )
 
 

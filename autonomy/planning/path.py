@@ -440,6 +440,7 @@ def _finish(
             decel_mps2=p.decel_mps2,
             limit=limit and not race,
             race=race,
+            stitch_m=p.local_line.race_stitch_m if cut_turns else None,
         )
         if line is not None and len(line[0]) >= 2:
             xy, kappa = line
