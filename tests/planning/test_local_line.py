@@ -292,3 +292,26 @@ def test_short_or_bad_paths_give_no_line():
     assert (
         curvature_limited_path(np.zeros((2, 2)), cones, cones, cones, np.zeros(2), None, 3.5, 0.5, p) is None
     )
+
+
+def test_cut_turns_keep_the_previous_line_for_race_stitch_m():
+    """Found on FSS19 (autocross, seed 3): the cut line moved under the car as the next turn came into view, and
+    the car, still turning the old way, hit the cones. With ``cut_turns`` a plan keeps the previous line up to
+    ``race_stitch_m`` past the car; without it, ``stitch_m``."""
+    _, cones, colors = bend(math.pi / 2, 10.0, 6.0, spacing=3.0)
+    car = np.array([-15.0, 0.0])
+    p = PlanningParams()
+    first = plan_path(cones, colors, car, 0.0, p, cut_turns=True)
+    assert first.valid
+    # a previous line 0.4 m left of the first one (as the car would have if the lane ahead had looked different)
+    previous = first.xy + np.column_stack([np.zeros(len(first.xy)), np.full(len(first.xy), 0.4)])
+    ahead = previous[(previous[:, 0] > car[0] + 0.5) & (previous[:, 0] < car[0] + p.local_line.race_stitch_m - 0.5)]
+    assert len(ahead) >= 2
+    kept = plan_path(cones, colors, car + [0.0, 0.3], 0.0, p, previous=previous, cut_turns=True)
+    assert kept.valid
+    assert float(np.max(point_distances(ahead, kept.xy))) < 0.05
+    centre = plan_path(cones, colors, car + [0.0, 0.3], 0.0, p, previous=previous)
+    assert centre.valid
+    # past stitch_m the centre path's line is its own again
+    later = previous[(previous[:, 0] > car[0] + p.local_line.stitch_m + 1.0) & (previous[:, 0] < car[0] + 3.0)]
+    assert len(later) and float(np.max(point_distances(later, centre.xy))) > 0.05
