@@ -94,7 +94,12 @@ class LocalLineParams(Params):
         0.08, 0.0, 2.0, "1/m", "a mission that cuts its turns lowers the curvature beyond this where the lane has room"
     )
     race_clearance_m: float = param(
-        1.3, 0.5, 3.0, "m", "distance the cut keeps to the boundary lines and cones (more than clearance_m)"
+        1.3,
+        0.5,
+        3.0,
+        "m",
+        "distance every line of a mission that cuts its turns keeps to the boundary lines and cones (instead of "
+        "clearance_m)",
     )
     race_outside_clearance_m: float = param(
         1.7, 0.5, 3.0, "m", "the same on the outside of a turn"

@@ -425,6 +425,13 @@ def _finish(
         # a centre path sharper than the car can steer, a car that follows a line off it, or a lane so narrow
         # that the car belongs in the middle of its room: a line that uses the width of the lane (outside,
         # apex, outside) and continues the one the car is on
+        ll = p.local_line
+        if cut_turns:
+            # every line of a mission that cuts its turns keeps the race clearances, a hairpin's too: one that
+            # took the narrower ones where the lane ahead turned sharp moved under the car by up to 0.8 m
+            ll = ll.model_copy(
+                update={"clearance_m": ll.race_clearance_m, "outside_clearance_m": ll.race_outside_clearance_m}
+            )
         line = curvature_limited_path(
             centre,
             lane.left,
@@ -434,13 +441,13 @@ def _finish(
             previous,
             width,
             p.speed.ds_m,
-            p.local_line,
+            ll,
             speed_mps=speed_mps,
             lateral_accel_mps2=p.lateral_accel_mps2,
             decel_mps2=p.decel_mps2,
             limit=limit and not race,
             race=race,
-            stitch_m=p.local_line.race_stitch_m if cut_turns else None,
+            stitch_m=ll.race_stitch_m if cut_turns else None,
         )
         if line is not None and len(line[0]) >= 2:
             xy, kappa = line

@@ -106,14 +106,15 @@ def test_cut_turns_lower_the_curvature_and_keep_the_race_clearance():
 
 
 def test_cut_turns_keep_a_narrow_lane_in_its_middle():
-    """A 2.6 m lane (narrower than ``narrow_width_m``) has no room to cut a turn: the path is the same as
-    without ``cut_turns``."""
+    """A 2.6 m lane (narrower than ``narrow_width_m``) has no room to cut a turn: the path keeps to the middle
+    of it as without ``cut_turns`` (within the shift its larger outside clearance gives), no nearer the cones."""
     _, cones, colors = bend(1.2, 12.0, 2.6, spacing=2.5)
     car = np.array([-15.0, 0.0])
     a = plan_path(cones, colors, car, 0.0)
     b = plan_path(cones, colors, car, 0.0, cut_turns=True)
     assert a.valid and b.valid
-    assert np.allclose(a.xy, b.xy)
+    assert float(np.max(point_distances(b.xy, a.xy))) < 0.15
+    assert float(np.min(point_distances(cones, b.xy))) > float(np.min(point_distances(cones, a.xy))) - 0.05
 
 
 def test_narrow_gap_is_passed_nearer_its_middle():
