@@ -127,7 +127,9 @@ def plan_path(
             the sensors see): they count for ``lane_m`` only, not for the path (ignored if malformed).
         cut_turns: where the lane leaves room and its centre is steerable, the path cuts the turns inside it
             (:func:`autonomy.planning.local_line.curvature_limited_path` with ``race``: curvature lowered beyond
-            ``params.local_line.race_curvature_1pm``, ``race_clearance_m`` kept to the lane's edges and cones).
+            ``params.local_line.race_curvature_1pm``); every line then keeps ``race_clearance_m`` (outside a
+            turn ``race_outside_clearance_m``) to the lane's edges and cones and ``previous`` up to
+            ``race_stitch_m`` past the car.
 
     Returns:
         A :class:`PlannedPath` in the frame of the input. ``valid`` is false (with ``reason``) for fewer than
