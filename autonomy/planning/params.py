@@ -99,10 +99,18 @@ class LocalLineParams(Params):
         3.0,
         "m",
         "distance every line of a mission that cuts its turns keeps to the boundary lines and cones (instead of "
-        "clearance_m)",
+        "clearance_m; not in a hairpin, see race_hairpin_curvature_1pm)",
     )
     race_outside_clearance_m: float = param(
         1.7, 0.5, 3.0, "m", "the same on the outside of a turn"
+    )
+    race_hairpin_curvature_1pm: float = param(
+        0.45,
+        0.0,
+        3.0,
+        "1/m",
+        "where the lane's centre turns sharper than this (a hairpin, whose line needs all of the lane's room) a "
+        "mission that cuts its turns keeps clearance_m and outside_clearance_m",
     )
     race_stitch_m: float = param(
         3.0,

@@ -128,8 +128,8 @@ def plan_path(
         cut_turns: where the lane leaves room and its centre is steerable, the path cuts the turns inside it
             (:func:`autonomy.planning.local_line.curvature_limited_path` with ``race``: curvature lowered beyond
             ``params.local_line.race_curvature_1pm``); every line then keeps ``race_clearance_m`` (outside a
-            turn ``race_outside_clearance_m``) to the lane's edges and cones and ``previous`` up to
-            ``race_stitch_m`` past the car.
+            turn ``race_outside_clearance_m``) to the lane's edges and cones where the centre turns no sharper
+            than ``race_hairpin_curvature_1pm``, and ``previous`` up to ``race_stitch_m`` past the car.
 
     Returns:
         A :class:`PlannedPath` in the frame of the input. ``valid`` is false (with ``reason``) for fewer than
@@ -428,9 +428,10 @@ def _finish(
         # that the car belongs in the middle of its room: a line that uses the width of the lane (outside,
         # apex, outside) and continues the one the car is on
         ll = p.local_line
-        if cut_turns:
-            # every line of a mission that cuts its turns keeps the race clearances, a hairpin's too: one that
-            # took the narrower ones where the lane ahead turned sharp moved under the car by up to 0.8 m
+        if cut_turns and float(np.max(np.abs(kappa[s > 1.0]), initial=0.0)) <= ll.race_hairpin_curvature_1pm:
+            # a mission that cuts its turns keeps the race clearances where the lane ahead turns sharper than the
+            # car steers, too: a line that took the narrower ones there moved under the car by up to 0.8 m; only
+            # a hairpin's line needs all of the lane's room
             ll = ll.model_copy(
                 update={"clearance_m": ll.race_clearance_m, "outside_clearance_m": ll.race_outside_clearance_m}
             )
