@@ -27,8 +27,6 @@ backtracking line search on the true cost, until it no longer falls.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
 from autonomy.planning.geometry import arc_length, normals, point_distances, resample, signed_offsets, smooth
@@ -82,9 +80,8 @@ def curvature_limited_path(
             it can have there (no sharp swerve right in front of a fast car).
         limit: bring the curvature under the limit (False: the centre path is steerable as it is; the line
             starts from it).
-        race: then also cut the turns: the line lowers every curvature beyond
-            ``race_curvature_1pm`` within bounds that keep the race clearances (widened to take in the first
-            line where that one needs the lane's edge).
+        race: then also cut the turns: the line lowers every curvature beyond ``race_curvature_1pm`` within
+            the same bounds.
         stitch_m: how far past the car the line keeps the previous one (None: ``params.stitch_m``).
 
     Returns:
@@ -160,37 +157,11 @@ def curvature_limited_path(
     if limit:
         alpha = _descend(cost, ref, nrm, alpha, lo, hi, p.iterations)
     if race:
-        alpha = _race(cost, ref, nrm, alpha, limits, (left_c, right_c), p, keep=limit)
+        # the turns cut: the curvature cap lowered, within the same bounds (a caller that wants wider clearances
+        # for the cut passes them in ``params``, as plan_path does)
+        cost.cap = np.minimum(cost.cap, p.race_curvature_1pm)
+        alpha = _descend(cost, ref, nrm, alpha, lo, hi, p.iterations)
     return smooth(ref + nrm * alpha[:, None], ds_out_m, smoothing_m=0.03)
-
-
-def _race(
-    cost: _Cost,
-    ref: np.ndarray,
-    nrm: np.ndarray,
-    alpha: np.ndarray,
-    limits: Callable[[tuple[np.ndarray, np.ndarray]], tuple[np.ndarray, np.ndarray]],
-    clear: tuple[np.ndarray, np.ndarray],
-    p: LocalLineParams,
-    keep: bool,
-) -> np.ndarray:
-    """The line ``alpha`` with its turns cut: the curvature cap lowered to ``race_curvature_1pm`` and the bounds
-    those of the race clearances (blended from the inside to the outside one as the line's own are), widened to
-    take in ``alpha`` where it lies beyond them if ``keep`` (a line the car needs to steer through), else the
-    first guess clipped to them."""
-    extra_in = max(p.race_clearance_m - p.clearance_m, 0.0)
-    extra_out = max(p.race_outside_clearance_m - p.outside_clearance_m, 0.0)
-    grow = np.clip((clear[0] - p.clearance_m) / max(p.outside_clearance_m - p.clearance_m, 1e-6), 0.0, 1.0)
-    grow_r = np.clip((clear[1] - p.clearance_m) / max(p.outside_clearance_m - p.clearance_m, 1e-6), 0.0, 1.0)
-    left_c = clear[0] + extra_in + (extra_out - extra_in) * grow
-    right_c = clear[1] + extra_in + (extra_out - extra_in) * grow_r
-    lo, hi = limits((left_c, right_c))
-    if keep:
-        lo, hi = np.minimum(lo, alpha), np.maximum(hi, alpha)
-    else:
-        alpha = np.clip(alpha, lo, hi)
-    cost.cap = np.minimum(cost.cap, p.race_curvature_1pm)
-    return _descend(cost, ref, nrm, alpha, lo, hi, p.iterations)
 
 
 def _descend(
