@@ -26,10 +26,20 @@ Input: ``u = d delta / dt`` [rad/s]. Linear tyres; their cornering stiffness (``
   the grip's edge and hit cones (in one the origin's MPC recovers from the same slide), so it is not the
   default.
 
+Stability envelope (after Beal and Gerdes, "Model predictive control for vehicle stabilization at the limits
+of handling", 2013): at every predicted step the rear slip ``|v_y - l_r r| / v`` keeps the model's rear force
+``c_r alpha_r`` within ``rear_max_utilisation`` of what the rear axle can carry there (its load with downforce
+and the planned speed's load transfer, less the longitudinal force's share: :func:`lateral_capacity`). The
+bound is soft: a slack per step, costed linearly (an exact penalty) by ``envelope_weight``. Without it the
+linear tyres promise the rear axle any force, and to settle on a line that turns in the MPC plans a yaw-rate
+overshoot the rear cannot hold at the grip's edge: measured on the raceline of fsds_default (trackdrive, seeds
+1 and 2), the car spun at 19 m/s (side slip 65 degrees, 9 and 7 cones); with the envelope the largest side slip
+over 39 runs (13 layouts, seeds 0-2, 3 laps) fell from 65 to 7 degrees and the cones hit from 18 to 4.
+
 The costs of the last step weigh ``terminal_weight`` more. Along the horizon the speed follows the planned
 profile and the path curvature enters the heading-error dynamics (``d e_psi/dt = r - v kappa``), so each step
 has its own linear model (time varying). Steps are discretised with the trapezoidal (Tustin) rule, stable at
-any speed. Constraints: steering angle and rate limits. The QP's sparsity never changes, so each step only
+any speed. Constraints: steering angle and rate limits, and the envelope. The QP's sparsity never changes, so each step only
 updates its numbers and OSQP warm starts from the previous solution.
 """
 
@@ -105,21 +115,34 @@ def operating_stiffness(
     t = vehicle.tyre
     m, wb = vehicle.mass_kg, vehicle.wheelbase_m
     v = np.maximum(np.asarray(v_mps, dtype=float), 0.0)
+    d_f, d_r = lateral_capacity(vehicle, v, ax_mps2)
+    f_y = m * v * v * np.abs(np.asarray(kappa_1pm, dtype=float))
+    u_f = np.minimum(f_y * vehicle.lr_m / wb / d_f, MAX_STEADY_UTILISATION)
+    u_r = np.minimum(f_y * vehicle.lf_m / wb / d_r, MAX_STEADY_UTILISATION)
+    cf = t.B * t.C * d_f * np.interp(u_f, _TABLE_U, tables[0])
+    cr = t.B * t.rear_B_factor * t.C * d_r * np.interp(u_r, _TABLE_U, tables[1])
+    return cf, cr
+
+
+def lateral_capacity(
+    vehicle: VehicleParams, v_mps: np.ndarray, ax_mps2: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Lateral force [N] each axle can carry (each (n,)) at ``v_mps`` while accelerating at ``ax_mps2``
+    (None: 0): ``mu F_z`` on the axle's load (static share of weight and downforce, plus the load transfer
+    ``m a_x h / L``), less what the longitudinal force takes of its friction circle (drag helps braking,
+    costs driving; the force split so that both axles use the same share)."""
+    t = vehicle.tyre
+    m, wb = vehicle.mass_kg, vehicle.wheelbase_m
+    v = np.maximum(np.asarray(v_mps, dtype=float), 0.0)
     ax = np.zeros(len(v)) if ax_mps2 is None else np.asarray(ax_mps2, dtype=float)
     w = m * G + 0.5 * vehicle.air_density_kgpm3 * vehicle.cla_m2 * v * v
-    f_y = m * v * v * np.abs(np.asarray(kappa_1pm, dtype=float))
     dfz = m * ax * vehicle.cog_height_m / wb
     fz_f = np.maximum(w * vehicle.front_mass_fraction - dfz, 0.05 * w)
     fz_r = np.maximum(w - fz_f, 0.05 * w)
-    # the share of each axle's friction the longitudinal force takes (drag helps braking, costs driving)
     drag = 0.5 * vehicle.air_density_kgpm3 * vehicle.cda_m2 * v * v
     u_x = np.minimum(np.abs(m * ax + drag) / (t.mu * (fz_f + fz_r)), MAX_STEADY_UTILISATION)
     lat = np.sqrt(1.0 - u_x * u_x)
-    u_f = np.minimum(f_y * vehicle.lr_m / wb / (t.mu * fz_f * lat), MAX_STEADY_UTILISATION)
-    u_r = np.minimum(f_y * vehicle.lf_m / wb / (t.mu * fz_r * lat), MAX_STEADY_UTILISATION)
-    cf = t.B * t.C * t.mu * fz_f * lat * np.interp(u_f, _TABLE_U, tables[0])
-    cr = t.B * t.rear_B_factor * t.C * t.mu * fz_r * lat * np.interp(u_r, _TABLE_U, tables[1])
-    return cf, cr
+    return t.mu * fz_f * lat, t.mu * fz_r * lat
 
 
 class LateralMpc:
@@ -145,7 +168,7 @@ class LateralMpc:
     def _build(self) -> None:
         N, p = self.N, self.params
         nxs = NX * (N + 1)
-        self.nz = nxs + NU * N
+        self.nz = nxs + NU * N + N  # states, steering rates, the envelope's slacks
         rows: list[np.ndarray] = []
         cols: list[np.ndarray] = []
         # x_0 = x_init
@@ -168,9 +191,24 @@ class LateralMpc:
         cols.append(NX * np.arange(1, N + 1) + 4)
         rows.append(m_eq + N + np.arange(N))
         cols.append(nxs + np.arange(N))
+        # the rear slip envelope at k = 1..N: v_y - l_r r - s_k <= b_k, v_y - l_r r + s_k >= -b_k, s_k >= 0
+        n_plain = sum(len(x) for x in rows)
+        env = m_eq + 2 * N + np.arange(2 * N)
+        ks = np.tile(np.arange(1, N + 1), 2)
+        slack = nxs + NU * N + np.tile(np.arange(N), 2)
+        rows += [env, env, env, m_eq + 4 * N + np.arange(N)]
+        cols += [NX * ks + 2, NX * ks + 3, slack, nxs + NU * N + np.arange(N)]
+        env_vals = np.concatenate(
+            [
+                np.ones(2 * N),
+                np.full(2 * N, -self.vehicle.lr_m),
+                np.concatenate([-np.ones(N), np.ones(N)]),
+                np.ones(N),
+            ]
+        )
         r = np.concatenate(rows)
         c = np.concatenate(cols)
-        self.m = m_eq + 2 * N
+        self.m = m_eq + 5 * N
         self.m_eq = m_eq
         self._n_ad = len(ad_r)
         order = sp.csc_matrix((np.arange(1, len(r) + 1, dtype=float), (r, c)), shape=(self.m, self.nz))
@@ -183,6 +221,7 @@ class LateralMpc:
         self._pos_ad = where[(k_off + NX + np.arange(len(ad_r))[None, :]).ravel()]
         self._pos_bd = where[(k_off + NX + len(ad_r) + np.arange(NX)[None, :]).ravel()]
         self._data = np.ones(len(perm))
+        self._data[where[n_plain:]] = env_vals
         # cost: 1/2 z' P z + q' z
         w = np.zeros(self.nz)
         for k in range(N + 1):
@@ -192,12 +231,13 @@ class LateralMpc:
             w[NX * k + 2] = 0.1
             w[NX * k + 3] = 0.1
             w[NX * k + 4] = p.q_steer
-        w[nxs:] = p.r_steer_rate
+        w[nxs : nxs + NU * N] = p.r_steer_rate
+        w[nxs + NU * N :] = 1.0  # the slacks: an exact (linear) penalty, see ``_q``
         self._w = w
         P = sp.diags(w, format="csc")
         vals = self._values(np.tile(np.eye(NX), (N, 1, 1)), np.full((N, NX), 1e-3))
         A = sp.csc_matrix((vals, order.indices.copy(), order.indptr.copy()), shape=(self.m, self.nz))
-        lo, hi = self._bounds(np.zeros(NX), np.zeros((N, NX)))
+        lo, hi = self._bounds(np.zeros(NX), np.zeros((N, NX)), np.full(N, 1e3))
         self.solver = osqp.OSQP()
         self.solver.setup(
             sp.triu(P, format="csc"),
@@ -227,14 +267,23 @@ class LateralMpc:
         self._data[self._pos_bd] = -Bd.ravel()
         return self._data.copy()
 
-    def _bounds(self, x0: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _bounds(self, x0: np.ndarray, g: np.ndarray, env: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         vp = self.vehicle
         eq = np.concatenate([x0, g.reshape(-1)])
         lim = vp.max_steer_rad
         rate = vp.max_steer_rate_radps
-        lo = np.concatenate([eq, np.full(self.N, -lim), np.full(self.N, -rate)])
-        hi = np.concatenate([eq, np.full(self.N, lim), np.full(self.N, rate)])
+        n = self.N
+        inf = np.full(n, np.inf)
+        lo = np.concatenate([eq, np.full(n, -lim), np.full(n, -rate), -inf, -env, np.zeros(n)])
+        hi = np.concatenate([eq, np.full(n, lim), np.full(n, rate), env, inf, inf])
         return lo, hi
+
+    def envelope(self, v: np.ndarray, ax: np.ndarray, cr: np.ndarray) -> np.ndarray:
+        """Bound on ``|v_y - l_r r|`` [m/s] at each step (n,): the rear axle's model force ``c_r alpha_r``
+        within ``rear_max_utilisation`` of what it can carry there (:func:`lateral_capacity`)."""
+        _, d_r = lateral_capacity(self.vehicle, v, ax)
+        alpha = self.params.rear_max_utilisation * d_r / np.maximum(cr, 1.0)
+        return np.maximum(v, self.params.min_speed_mps) * alpha
 
     # ------------------------------------------------------------------------------------ the model
     def discretise(
@@ -309,15 +358,15 @@ class LateralMpc:
         lim = vp.max_steer_rad
         x0 = np.array([e_y, e_psi, v_y, yaw_rate, max(-lim, min(lim, steer_rad))])
         operating = p.tyre_stiffness == "operating"
+        ax = np.gradient(v, p.dt_s) if len(v) > 1 else np.zeros(len(v))
         if operating:
             # each step's tyres where it corners, brakes or drives on the planned speed's slope
-            ax = np.gradient(v, p.dt_s) if len(v) > 1 else np.zeros(len(v))
             cf, cr = operating_stiffness(vp, v, k, self._tables, ax)
         else:
             cf, cr = np.full(N, self.cf), np.full(N, self.cr)
         Ad, Bd, g = self.discretise(v, k, p.dt_s, (cf, cr))
         vals = self._values(Ad, Bd)
-        lo, hi = self._bounds(x0, g)
+        lo, hi = self._bounds(x0, g, self.envelope(v, ax, cr))
         # the steady-state steering of each station (kinematic plus the slip angles' difference) as the
         # steering's reference; with ``operating`` the heading error, lateral velocity and yaw rate of steady
         # cornering too (the CoG's side slip ``lr kappa - alpha_r``, ``v kappa``)
@@ -332,6 +381,7 @@ class LateralMpc:
         q = np.zeros(self.nz)
         idx = NX * np.arange(1, N + 1)[:, None] + np.arange(NX)[None, :]
         q[idx] = -self._w[idx] * ref
+        q[NX * (N + 1) + NU * N :] = p.envelope_weight
         self.solver.update(q=q, l=lo, u=hi, Ax=vals)
         res = self.solver.solve(raise_error=False)
         ok = res.info.status_val in (1, 2) and res.x is not None and bool(np.all(np.isfinite(res.x)))

@@ -50,6 +50,16 @@ class MpcParams(Params):
     r_steer_rate: float = param(0.5, 1e-4, 1e4, "s^2/rad^2", "weight of the steering rate", tunable=True)
     terminal_weight: float = param(5.0, 1.0, 100.0, "", "factor on the last step's errors")
     min_speed_mps: float = param(2.0, 0.5, 10.0, "m/s", "the model's speed floor (the dynamics are 1/v)")
+    rear_max_utilisation: float = param(
+        0.95,
+        0.3,
+        2.0,
+        "",
+        "stability envelope: the predicted rear slip keeps the model's rear force within this share of what "
+        "the axle can carry (soft: a slack costed by envelope_weight)",
+        tunable=True,
+    )
+    envelope_weight: float = param(100.0, 0.0, 1e6, "s/m", "weight of the envelope's slack (a linear penalty)")
     tyre_stiffness: Literal["origin", "operating"] = Field(
         default="origin",
         description=(

@@ -173,3 +173,23 @@ def test_operating_stiffness_falls_towards_the_limit_and_with_the_load():
     # braking at 6 m/s^2 in the same turn: the rear loses stiffness, more than the front
     bf, br = operating_stiffness(vp, v[:1], np.array([0.06]), mpc._tables, np.array([-6.0]))
     assert br[0] < cr[1] and br[0] / cr[1] < bf[0] / cf[1]
+
+
+def test_the_envelope_keeps_the_planned_rear_slip_within_the_rear_axles_grip():
+    """Turning in at 19 m/s (the raceline of fsds_default, seed 1, where the car spun): without the envelope
+    the linear tyres let the plan overshoot the yaw rate with a rear slip beyond the axle's grip; with it
+    every predicted step keeps the rear's model force within ``rear_max_utilisation`` of its capacity."""
+    v = np.array([19.3, 19.35, 19.38, 19.29, 19.15, 18.95, 18.72, 18.46, 18.17, 17.87])
+    v = np.concatenate([v, np.full(10, 17.45)])
+    kappa = np.minimum(0.031 + 0.003 * np.arange(20), 0.049)
+    state = (-0.02, -0.014, -0.123, 0.671, 0.093)
+    worst = {}
+    for weight in (0.0, MpcParams().envelope_weight):
+        mpc = LateralMpc(MpcParams(envelope_weight=weight), VP)
+        res = mpc.solve(*state, v, kappa, 0.02)
+        assert res.ok, res.status
+        bound = mpc.envelope(v, np.gradient(v, mpc.params.dt_s), np.full(mpc.N, mpc.cr))
+        slip = np.abs(res.predicted[1:, 2] - VP.lr_m * res.predicted[1:, 3])
+        worst[weight] = float(np.max(slip / bound))
+    assert worst[0.0] > 1.05
+    assert worst[MpcParams().envelope_weight] < 1.01
