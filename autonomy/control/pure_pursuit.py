@@ -52,7 +52,7 @@ class PathPoint:
 
     Attributes:
         s: arc length of the point [m]; index: its segment; lateral: signed offset of the car (+ left) [m];
-        heading: path direction there [rad].
+        heading: path direction there [rad] (the vertex tangents interpolated along the segment).
     """
 
     s: float
@@ -87,7 +87,33 @@ def closest_point(
     seg = math.sqrt(dx * dx + dy * dy)
     cross = dx * float(ry[i]) - dy * float(rx[i])
     lat = math.copysign(math.hypot(float(ex[i]), float(ey[i])), cross) if cross != 0.0 else 0.0
-    return PathPoint(float(s[lo + i]) + float(t[i]) * seg, lo + i, lat, math.atan2(dy, dx))
+    j, ti = lo + i, float(t[i])
+    return PathPoint(float(s[j]) + ti * seg, j, lat, _tangent(xy, j, ti))
+
+
+def _tangent(xy: np.ndarray, j: int, t: float) -> float:
+    """Direction [rad] of the polyline ``xy`` at fraction ``t`` of segment ``j``: the tangents at its two
+    vertices (each halfway between the chords that meet there, a circle's tangent) interpolated along it. The
+    chord's own direction would step by the turn of a whole segment at each vertex (0.1 rad at 0.5 m spacing
+    in a 5 m hairpin), a saw-tooth heading error for the MPC."""
+    dx, dy = float(xy[j + 1, 0] - xy[j, 0]), float(xy[j + 1, 1] - xy[j, 1])
+    h = math.atan2(dy, dx)
+    if dx == 0.0 and dy == 0.0:
+        return h
+    t0 = t1 = 0.0
+    if j > 0:
+        px, py = float(xy[j, 0] - xy[j - 1, 0]), float(xy[j, 1] - xy[j - 1, 1])
+        if px != 0.0 or py != 0.0:
+            t0 = -0.5 * _wrap(h - math.atan2(py, px))
+    if j + 2 < len(xy):
+        nx, ny = float(xy[j + 2, 0] - xy[j + 1, 0]), float(xy[j + 2, 1] - xy[j + 1, 1])
+        if nx != 0.0 or ny != 0.0:
+            t1 = 0.5 * _wrap(math.atan2(ny, nx) - h)
+    return _wrap(h + t0 + t * (t1 - t0))
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def point_at(xy: np.ndarray, s: np.ndarray, s_query: float) -> tuple[float, float]:

@@ -80,7 +80,24 @@ def test_path_helpers():
     s = np.array([0.0, 10.0, 20.0])
     cp = closest_point(xy, s, 4.0, 1.0)
     assert (
-        cp.s == pytest.approx(4.0) and cp.lateral == pytest.approx(1.0) and cp.heading == pytest.approx(0.0)
+        cp.s == pytest.approx(4.0) and cp.lateral == pytest.approx(1.0)
     )
+    # the heading: the vertex tangents (halfway between the chords meeting there) interpolated along the segment
+    assert cp.heading == pytest.approx(0.4 * math.pi / 4)
     assert point_at(xy, s, 15.0) == pytest.approx((10.0, 5.0))
     assert point_at(xy, s, 25.0) == pytest.approx((10.0, 15.0))  # straight on beyond the end
+
+
+def test_the_heading_at_the_closest_point_follows_the_arc_not_the_chords():
+    """On a 5 m circle sampled every 0.5 m the chords' directions step by 0.1 rad at each vertex; the heading
+    at the closest point follows the circle's tangent within a few milliradians (a saw-tooth heading error
+    made the MPC's steering hunt in hairpins)."""
+    r = 5.0
+    a = np.arange(0.0, 3.0, 0.1)
+    xy = np.c_[r * np.cos(a), r * np.sin(a)]
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
+    worst = 0.0
+    for th in np.linspace(0.2, 2.5, 47):
+        cp = closest_point(xy, s, (r + 0.3) * math.cos(th), (r + 0.3) * math.sin(th))
+        worst = max(worst, abs(math.remainder(cp.heading - (th + math.pi / 2), 2.0 * math.pi)))
+    assert worst < 0.005
