@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autonomy.control.params import PurePursuitParams
+from autonomy.estimation.ekf import wrap_angle
 from autonomy.estimation.tyres import inverse_magic_formula
 from autonomy.vehicle.params import VehicleParams
 
@@ -104,16 +105,12 @@ def _tangent(xy: np.ndarray, j: int, t: float) -> float:
     if j > 0:
         px, py = float(xy[j, 0] - xy[j - 1, 0]), float(xy[j, 1] - xy[j - 1, 1])
         if px != 0.0 or py != 0.0:
-            t0 = -0.5 * _wrap(h - math.atan2(py, px))
+            t0 = -0.5 * wrap_angle(h - math.atan2(py, px))
     if j + 2 < len(xy):
         nx, ny = float(xy[j + 2, 0] - xy[j + 1, 0]), float(xy[j + 2, 1] - xy[j + 1, 1])
         if nx != 0.0 or ny != 0.0:
-            t1 = 0.5 * _wrap(math.atan2(ny, nx) - h)
-    return _wrap(h + t0 + t * (t1 - t0))
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+            t1 = 0.5 * wrap_angle(math.atan2(ny, nx) - h)
+    return wrap_angle(h + t0 + t * (t1 - t0))
 
 
 def point_at(xy: np.ndarray, s: np.ndarray, s_query: float) -> tuple[float, float]:
