@@ -35,6 +35,10 @@ linear tyres promise the rear axle any force, and to settle on a line that turns
 overshoot the rear cannot hold at the grip's edge: measured on the raceline of fsds_default (trackdrive, seeds
 1 and 2), the car spun at 19 m/s (side slip 65 degrees, 9 and 7 cones); with the envelope the largest side slip
 over 39 runs (13 layouts, seeds 0-2, 3 laps) fell from 65 to 7 degrees and the cones hit from 18 to 4.
+The bound is the linear tyre's: the rear slip at which the model's force reaches that share, where the real
+tyre gives about 77 % of its peak at 0.95; in a hairpin at the learnt grip the measured state starts beyond it
+and the MPC holds back the rotation (10 laps, Hairpin and small_track_2, seeds 0-4: 9 cones with the envelope,
+1 without; see README).
 
 The costs of the last step weigh ``terminal_weight`` more. Along the horizon the speed follows the planned
 profile and the path curvature enters the heading-error dynamics (``d e_psi/dt = r - v kappa``), so each step
@@ -232,7 +236,7 @@ class LateralMpc:
             w[NX * k + 3] = 0.1
             w[NX * k + 4] = p.q_steer
         w[nxs : nxs + NU * N] = p.r_steer_rate
-        w[nxs + NU * N :] = 1.0  # the slacks: an exact (linear) penalty, see ``_q``
+        w[nxs + NU * N :] = 1.0  # the slacks: a small quadratic term beside their linear cost (solve's q)
         self._w = w
         P = sp.diags(w, format="csc")
         vals = self._values(np.tile(np.eye(NX), (N, 1, 1)), np.full((N, NX), 1e-3))
