@@ -546,7 +546,7 @@ def fit_lane_axis(
     col = np.asarray(colors)
     p, y = np.asarray(origin, float), float(yaw)
     # near cones first (a heading error moves far cones across the guessed axis), then farther
-    for reach in (25.0, 60.0, length_m):
+    for reach in sorted({min(r, length_m) for r in (25.0, 60.0, length_m)}):
         h = np.array([math.cos(y), math.sin(y)])
         nrm = np.array([-h[1], h[0]])
         rel = cones_xy - p
@@ -1474,32 +1474,140 @@ _TAKE_MAX_WAIT_S = 10.0  # and at the latest this long after it is ready
 
 
 # --------------------------------------------------------------------------------------- EBS test
-class EbsTestMission(AccelerationMission):
-    """Accelerate hard along the straight lane axis to the test speed; the EBS (RES) stop ends it.
+EBS_CORRIDOR_MARGIN_M = 0.3  # clearance kept to the cones beside the straight [m]
+EBS_AHEAD_MARGIN_M = 1.0  # and between the car's nose and the first cone ahead of it [m]
+EBS_RULE_SPEED_MPS = 40.0 / 3.6  # the test speed of the rules: the RES is pressed from here on [m/s]
+EBS_SPEED_MARGIN_MPS = 0.5  # the straight must allow this much over it [m/s]
+EBS_STRAIGHT_GRIP_SHARE = 0.9  # share of the tyres' friction the straight's end may brake with
+EBS_CONTROL_LAG_S = (
+    0.3  # the speed control brakes this much ahead of the profile (control.speed_preview_s) [s]
+)
+EBS_CHOOSE_M = 0.5  # the straight is chosen before the car has driven this far [m]
+EBS_SEARCH_YAW_RAD = 0.3  # the straights searched round the staging heading [rad]
+EBS_SEARCH_OFFSET_M = 1.0  # and sideways of the staging point [m]
+EBS_AXIS_FIT_M = 25.0  # the lane axis is fitted on the cones this far ahead (the straight the test uses) [m]
 
-    The path is the fitted lane axis (as in acceleration), not the local planner's short path that ends in the
-    unknown, so the speed profile may reach the test speed within the first few metres with the
-    ``ebs_accel_mps2`` budget.
+
+class EbsTestMission(AccelerationMission):
+    """Accelerate hard to the test speed; the EBS (RES) stop ends it.
+
+    Where the lane starts with a straight long enough for the test (the run-up to 40 km/h and a service-brake
+    stop from it, should no RES come), the path is that straight: the fitted lane axis (as in acceleration), or
+    where that axis has no room (a lane that bends soon), the line through the staging area with the most room
+    beside it among those that have it. Not the local planner's short path that ends in the unknown, so the
+    speed profile may reach the test speed within the first few metres with the ``ebs_accel_mps2`` budget. The
+    straight ends before the first cone inside the car's corridor. Where no straight has the room, the car does
+    not move: the mission says why and finishes at standstill (it never drives a straight line through cones,
+    nor a fast lap of an unknown lane, to look for a straight).
     """
 
     mission = Mission.EBS_TEST
+    refused = ""  # set when no straight ahead of the staging point has the room: why the car stays
+
+    def _needed_m(self) -> float:
+        """Straight the test needs: the run-up to the rule's test speed and a service-brake stop from it.
+
+        The speed profile stops the car at the straight's end on its own, so it must reach the test speed (where
+        the RES is pressed) before it has to brake for that end.
+        """
+        v = EBS_RULE_SPEED_MPS + EBS_SPEED_MARGIN_MPS
+        return 0.5 * v * v * (1.0 / self.mp.ebs_accel_mps2 + 1.0 / self._decel()) + v * EBS_CONTROL_LAG_S
+
+    def _decel(self) -> float:
+        """Braking budget for the straight's end: the tyres' on a straight (a known, clear one), at least the
+        planning budget."""
+        return max(self.pp.decel_mps2, EBS_STRAIGHT_GRIP_SHARE * self.vp.tyre.mu * 9.81)
+
+    def _v_test(self) -> float:
+        return min(self.mp.ebs_target_speed_mps, float(self.mp.max_speed_mps or self.mp.ebs_target_speed_mps))
+
+    def _straight_room(
+        self, inp: MissionInput, p: np.ndarray, yaw: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Free length and side clearance of candidate straights (lines through ``p`` (K, 2) along ``yaw`` (K,)).
+
+        Returns:
+            ``(free (K,), clearance (K,))``: the length [m] the car's position may drive before the first cone in
+            its corridor (less its nose and a margin; ``inf`` when none) and the smallest lateral distance [m] of
+            a cone beside the straight over the length the test needs.
+        """
+        h = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+        rel = np.asarray(inp.cones_xy, float)[None, :, :] - p[:, None, :]
+        along = np.einsum("knd,kd->kn", rel, h)
+        lat = rel[..., 1] * h[:, None, 0] - rel[..., 0] * h[:, None, 1]
+        s_car = np.einsum("kd,kd->k", np.array([inp.x, inp.y])[None, :] - p, h)[:, None]
+        nose = 0.5 * self.vp.length_m + self.vp.footprint_offset_m
+        half = 0.5 * self.vp.width_m + _CONE_BASE_RADIUS_M + EBS_CORRIDOR_MARGIN_M
+        ahead = along > s_car
+        hit = ahead & (np.abs(lat) < half)
+        first = np.where(hit, along, np.inf).min(axis=1, initial=np.inf)
+        free = first - nose - EBS_AHEAD_MARGIN_M
+        beside = ahead & (along < s_car + self._needed_m() + nose + EBS_AHEAD_MARGIN_M)
+        clearance = np.where(beside, np.abs(lat), np.inf).min(axis=1, initial=np.inf)
+        return free, clearance
+
+    def _choose_straight(self, inp: MissionInput) -> tuple[np.ndarray, float] | None:
+        """The straight for the test, before the car moves: the fitted lane axis where it has the room, else the
+        line with the most side clearance among those through the staging area that do (None: none has it)."""
+        assert self.start is not None
+        need = self._needed_m()
+        p, yaw = fit_lane_axis(inp.cones_xy, inp.colors, self.axis_p, self.axis_yaw, length_m=EBS_AXIS_FIT_M)
+        free, _ = self._straight_room(inp, p[None, :], np.array([yaw]))
+        if free[0] >= need:
+            return p, yaw
+        x0, y0, yaw0 = self.start
+        dy, off = np.meshgrid(
+            np.linspace(-EBS_SEARCH_YAW_RAD, EBS_SEARCH_YAW_RAD, 41),
+            np.linspace(-EBS_SEARCH_OFFSET_M, EBS_SEARCH_OFFSET_M, 13),
+        )
+        yaws = yaw0 + dy.ravel()
+        pts = np.array([x0, y0])[None, :] + off.ravel()[:, None] * np.stack(
+            [-np.sin(yaws), np.cos(yaws)], axis=1
+        )
+        free, clearance = self._straight_room(inp, pts, yaws)
+        ok = free >= need
+        if not ok.any():
+            return None
+        k = int(np.argmax(np.where(ok, clearance, -np.inf)))
+        return pts[k], float(yaws[k])
 
     def _plan(self, inp: MissionInput) -> _Plan | None:
-        if len(inp.cones_xy):
-            p, yaw = fit_lane_axis(inp.cones_xy, inp.colors, self.axis_p, self.axis_yaw)
-            self.axis_p, self.axis_yaw = p, yaw
+        if not self.refused and len(inp.cones_xy) and self.driven_m < EBS_CHOOSE_M:
+            chosen = self._choose_straight(inp)
+            if chosen is None:
+                free, _ = self._straight_room(inp, self.axis_p[None, :], np.array([self.axis_yaw]))
+                self.refused = (
+                    f"EBS test refused: no straight of {self._needed_m():.1f} m clear of cones ahead of the "
+                    f"staging point (the lane axis has {free[0]:.1f} m); stage the car on a straight"
+                )
+                log.warning("%s", self.refused)
+            else:
+                self.axis_p, self.axis_yaw = chosen
+        if self.refused:
+            # a valid path that stands: the car stays where it is (no stale path fault), and says why
+            self.stop_xy, self.stop_reason = np.array([inp.x, inp.y]), self.refused
+            xy = _straight(np.array([inp.x, inp.y]), inp.yaw, -1.0, 1.0, self.pp.speed.ds_m)
+            return _Plan(xy, np.zeros(len(xy)), kind="mission", v_cap=0.0, v_end=0.0, stop_s=0.0)
         p0, _h = self._frame()
-        v = min(self.mp.ebs_target_speed_mps, float(self.mp.max_speed_mps or self.mp.ebs_target_speed_mps))
-        xy = _straight(p0, self.axis_yaw, -3.0, self.mp.ebs_run_m + 20.0, self.pp.speed.ds_m)
-        return _Plan(
-            xy, np.zeros(len(xy)), kind="mission", v_cap=v, v_end=0.0, stop_s=self.mp.ebs_run_m + 3.0
+        # the straight ends before the first cone in the car's corridor (one seen late cuts it short)
+        free = (
+            float(self._straight_room(inp, p0[None, :], np.array([self.axis_yaw]))[0][0])
+            if len(inp.cones_xy)
+            else math.inf
         )
+        end = max(min(self.mp.ebs_run_m + 20.0, free), -2.0)
+        xy = _straight(p0, self.axis_yaw, -3.0, end, self.pp.speed.ds_m)
+        stop_s = max(min(self.mp.ebs_run_m, free), -3.0) + 3.0  # the path starts 3 m behind the staging point
+        return _Plan(xy, np.zeros(len(xy)), kind="mission", v_cap=self._v_test(), v_end=0.0, stop_s=stop_s)
 
     def _speed(self, inp: MissionInput, plan: _Plan) -> np.ndarray:
-        """The base profile with the EBS test's acceleration budget."""
+        """The base profile with the EBS test's acceleration and braking budgets."""
         pp = self.pp
         self.pp = pp.model_copy(
-            update={"speed": pp.speed.model_copy(update={"accel_mps2": self.mp.ebs_accel_mps2})}
+            update={
+                "speed": pp.speed.model_copy(update={"accel_mps2": self.mp.ebs_accel_mps2}),
+                "decel_mps2": self._decel(),
+            }
         )
         try:
             return MissionLogic._speed(self, inp, plan)
@@ -1507,6 +1615,8 @@ class EbsTestMission(AccelerationMission):
             self.pp = pp
 
     def _advance(self, inp: MissionInput, plan: _Plan | None) -> None:
+        if self.refused and self.driven_m < EBS_CHOOSE_M and self._standstill(inp):
+            self.finished = True  # the car never moved: nothing to test here
         if self.driven_m >= self.mp.ebs_run_m:
             self._set_stop(inp, plan, 0.0, "EBS test run length reached")
         if self.driven_m > 5.0 and self._standstill(inp):

@@ -345,6 +345,49 @@ def test_ebs_test_reaches_40_kmh_within_20_m_and_finishes_after_the_emergency_st
     assert logic.finished
 
 
+def _clear_of_cones(trace_xy: np.ndarray, cones_xy: np.ndarray) -> float:
+    """Smallest distance [m] between the car's centre line points and a cone, less half the car and the cone."""
+    d = np.hypot(*(trace_xy[:, None, :] - cones_xy[None, :, :]).transpose(2, 0, 1))
+    return float(d.min()) - 0.5 * VP.width_m - 0.114
+
+
+@needs_tracks
+def test_ebs_test_without_the_res_stops_before_the_lane_turns_off_its_straight():
+    # peanut's lane is straight for about 15 m, then turns right: the old straight ran on through its cones
+    tr = load("eufs_sim/peanut.csv")
+    logic, car, out, _t = drive(Mission.EBS_TEST, tr, MissionParams(), 15.0)
+    assert logic.refused == ""
+    xy = np.array([(x, y) for x, y, *_ in car.log])
+    d = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    v = np.array([v for *_, v, _ in car.log])
+    assert np.max(v[d <= 20.0]) >= 40 / 3.6
+    # no RES came: the service brakes stopped the car on the straight, clear of every cone
+    assert v[-1] < 0.5 and d[-1] < 20.0
+    front = xy + (0.5 * VP.length_m + VP.footprint_offset_m) * np.column_stack(
+        [np.cos([y for _, _, y, *_ in car.log]), np.sin([y for _, _, y, *_ in car.log])]
+    )
+    assert _clear_of_cones(np.vstack([xy, front]), tr.cones_xy) > 0.1
+
+
+def test_ebs_test_on_a_lane_without_a_straight_refuses_and_the_car_stays():
+    # a ring road (centre radius 12 m, 3.5 m wide): no straight anywhere for the test
+    phi = np.linspace(0.0, 2 * math.pi, 60, endpoint=False)
+    ring = lambda r: np.column_stack([r * np.sin(phi), -r * np.cos(phi)])  # noqa: E731
+    cones = np.vstack([ring(10.25), ring(13.75)])
+    colors = np.concatenate([np.full(60, ConeColor.BLUE), np.full(60, ConeColor.YELLOW)]).astype(np.int8)
+
+    class _T:
+        start_xy, start_yaw = (0.0, -12.0), 0.0
+        cones_xy = cones
+
+    _T.colors = colors
+    logic, car, out, _t = drive(Mission.EBS_TEST, _T, MissionParams(), 20.0)
+    assert "no straight" in logic.refused and "m clear of cones" in logic.refused
+    assert out.valid and out.reason == logic.refused and out.finished and out.stopping
+    assert np.all(out.speed == 0.0)
+    assert (car.x, car.y) == (0.0, -12.0)  # the car never moved
+
+
 def test_inspection_finishes_after_25_to_30_s():
     class _T:
         start_xy, start_yaw = (0.0, 0.0), 0.0
