@@ -1479,9 +1479,8 @@ EBS_AHEAD_MARGIN_M = 1.0  # and between the car's nose and the first cone ahead 
 EBS_RULE_SPEED_MPS = 40.0 / 3.6  # the test speed of the rules: the RES is pressed from here on [m/s]
 EBS_SPEED_MARGIN_MPS = 0.5  # the straight must allow this much over it [m/s]
 EBS_STRAIGHT_GRIP_SHARE = 0.9  # share of the tyres' friction the straight's end may brake with
-EBS_CONTROL_LAG_S = (
-    0.3  # the speed control brakes this much ahead of the profile (control.speed_preview_s) [s]
-)
+# the speed control brakes this much ahead of the profile (control.speed_preview_s) [s]
+EBS_CONTROL_LAG_S = 0.3
 EBS_CHOOSE_M = 0.5  # the straight is chosen before the car has driven this far [m]
 EBS_SEARCH_YAW_RAD = 0.3  # the straights searched round the staging heading [rad]
 EBS_SEARCH_OFFSET_M = 1.0  # and sideways of the staging point [m]
@@ -1546,15 +1545,19 @@ class EbsTestMission(AccelerationMission):
         clearance = np.where(beside, np.abs(lat), np.inf).min(axis=1, initial=np.inf)
         return free, clearance
 
-    def _choose_straight(self, inp: MissionInput) -> tuple[np.ndarray, float] | None:
+    def _choose_straight(self, inp: MissionInput) -> tuple[tuple[np.ndarray, float] | None, float]:
         """The straight for the test, before the car moves: the fitted lane axis where it has the room, else the
-        line with the most side clearance among those through the staging area that do (None: none has it)."""
+        line with the most side clearance among those through the staging area that do.
+
+        Returns:
+            ``((point (2,), yaw) or None when no line has the room, the fitted axis's free length [m])``.
+        """
         assert self.start is not None
         need = self._needed_m()
         p, yaw = fit_lane_axis(inp.cones_xy, inp.colors, self.axis_p, self.axis_yaw, length_m=EBS_AXIS_FIT_M)
-        free, _ = self._straight_room(inp, p[None, :], np.array([yaw]))
-        if free[0] >= need:
-            return p, yaw
+        axis_free = float(self._straight_room(inp, p[None, :], np.array([yaw]))[0][0])
+        if axis_free >= need:
+            return (p, yaw), axis_free
         x0, y0, yaw0 = self.start
         dy, off = np.meshgrid(
             np.linspace(-EBS_SEARCH_YAW_RAD, EBS_SEARCH_YAW_RAD, 41),
@@ -1567,18 +1570,17 @@ class EbsTestMission(AccelerationMission):
         free, clearance = self._straight_room(inp, pts, yaws)
         ok = free >= need
         if not ok.any():
-            return None
+            return None, axis_free
         k = int(np.argmax(np.where(ok, clearance, -np.inf)))
-        return pts[k], float(yaws[k])
+        return (pts[k], float(yaws[k])), axis_free
 
     def _plan(self, inp: MissionInput) -> _Plan | None:
         if not self.refused and len(inp.cones_xy) and self.driven_m < EBS_CHOOSE_M:
-            chosen = self._choose_straight(inp)
+            chosen, axis_free = self._choose_straight(inp)
             if chosen is None:
-                free, _ = self._straight_room(inp, self.axis_p[None, :], np.array([self.axis_yaw]))
                 self.refused = (
                     f"EBS test refused: no straight of {self._needed_m():.1f} m clear of cones ahead of the "
-                    f"staging point (the lane axis has {free[0]:.1f} m); stage the car on a straight"
+                    f"staging point (the lane axis has {max(axis_free, 0.0):.1f} m); stage the car on a straight"
                 )
                 log.warning("%s", self.refused)
             else:
@@ -1590,11 +1592,7 @@ class EbsTestMission(AccelerationMission):
             return _Plan(xy, np.zeros(len(xy)), kind="mission", v_cap=0.0, v_end=0.0, stop_s=0.0)
         p0, _h = self._frame()
         # the straight ends before the first cone in the car's corridor (one seen late cuts it short)
-        free = (
-            float(self._straight_room(inp, p0[None, :], np.array([self.axis_yaw]))[0][0])
-            if len(inp.cones_xy)
-            else math.inf
-        )
+        free = float(self._straight_room(inp, p0[None, :], np.array([self.axis_yaw]))[0][0])
         end = max(min(self.mp.ebs_run_m + 20.0, free), -2.0)
         xy = _straight(p0, self.axis_yaw, -3.0, end, self.pp.speed.ds_m)
         stop_s = max(min(self.mp.ebs_run_m, free), -3.0) + 3.0  # the path starts 3 m behind the staging point
@@ -1615,7 +1613,7 @@ class EbsTestMission(AccelerationMission):
             self.pp = pp
 
     def _advance(self, inp: MissionInput, plan: _Plan | None) -> None:
-        if self.refused and self.driven_m < EBS_CHOOSE_M and self._standstill(inp):
+        if self.refused and self._standstill(inp):
             self.finished = True  # the car never moved: nothing to test here
         if self.driven_m >= self.mp.ebs_run_m:
             self._set_stop(inp, plan, 0.0, "EBS test run length reached")
