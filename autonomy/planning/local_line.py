@@ -274,14 +274,12 @@ class _Cost:
         H = self.S.copy()
         g = self.lin - self.S @ alpha
         if over.size:
-            eps = 1e-5
-            a, b, c = a[over], b[over], c[over]
-            na, nb, nc = nrm[over], nrm[over + 1], nrm[over + 2]
+            ja, jb, jc = _menger_gradient(a[over], b[over], c[over], nrm[over], nrm[over + 1], nrm[over + 2])
             J = np.zeros((over.size, m))
             rows = np.arange(over.size)
-            J[rows, over] = (_menger(a + eps * na, b, c) - _menger(a - eps * na, b, c)) / (2 * eps)
-            J[rows, over + 1] = (_menger(a, b + eps * nb, c) - _menger(a, b - eps * nb, c)) / (2 * eps)
-            J[rows, over + 2] = (_menger(a, b, c + eps * nc) - _menger(a, b, c - eps * nc)) / (2 * eps)
+            J[rows, over] = ja
+            J[rows, over + 1] = jb
+            J[rows, over + 2] = jc
             k = k0[over]
             JW = J.T * (_PENALTY * self.w[over])
             H += JW @ J
@@ -397,6 +395,36 @@ def _menger(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     cross = ab[:, 0] * bc[:, 1] - ab[:, 1] * bc[:, 0]
     den = np.hypot(ab[:, 0], ab[:, 1]) * np.hypot(bc[:, 0], bc[:, 1]) * np.hypot(ca[:, 0], ca[:, 1])
     return 2.0 * cross / np.maximum(den, 1e-12)
+
+
+def _menger_gradient(
+    a: np.ndarray, b: np.ndarray, c: np.ndarray, na: np.ndarray, nb: np.ndarray, nc: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Derivatives of :func:`_menger` ``(a, b, c)`` with respect to moving ``a`` along ``na``, ``b`` along
+    ``nb`` and ``c`` along ``nc`` (each (M, 2); unit vectors) [1/m per m].
+
+    With ``u = b - a``, ``w = c - b``, ``z = a - c``, ``kappa = 2 (u x w) / (|u| |w| |z|)``: a move ``d`` of a
+    point changes the cross product and each length it enters; ``d kappa = 2 d(u x w) / (|u| |w| |z|) - kappa
+    (d|u| / |u| + d|w| / |w| + d|z| / |z|)`` (well defined on a straight line, where the cross product is 0).
+    """
+    u, w, z = b - a, c - b, a - c
+    lu, lw, lz = np.hypot(u[:, 0], u[:, 1]), np.hypot(w[:, 0], w[:, 1]), np.hypot(z[:, 0], z[:, 1])
+    lu, lw, lz = np.maximum(lu, 1e-12), np.maximum(lw, 1e-12), np.maximum(lz, 1e-12)
+    cross = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
+    inv = 2.0 / (lu * lw * lz)
+    kappa = cross * inv
+
+    def cr(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        return p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]
+
+    def dot(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        return p[:, 0] * q[:, 0] + p[:, 1] * q[:, 1]
+
+    # a moves: du = -n, dz = n; b moves: du = n, dw = -n; c moves: dw = n, dz = -n
+    ja = -cr(na, w) * inv - kappa * (-dot(u, na) / lu**2 + dot(z, na) / lz**2)
+    jb = cr(nb, c - a) * inv - kappa * (dot(u, nb) / lu**2 - dot(w, nb) / lw**2)
+    jc = cr(u, nc) * inv - kappa * (dot(w, nc) / lw**2 - dot(z, nc) / lz**2)
+    return ja, jb, jc
 
 
 def _box_qp(

@@ -12,7 +12,13 @@ from scipy.optimize import minimize
 from autonomy.msgs import ConeColor
 from autonomy.planning.centerline import crossing_edges, delaunay_centerline
 from autonomy.planning.geometry import arc_length, normals, point_distances, resample
-from autonomy.planning.local_line import _box_qp, curvature_limited_path, stitch_offsets
+from autonomy.planning.local_line import (
+    _box_qp,
+    _menger,
+    _menger_gradient,
+    curvature_limited_path,
+    stitch_offsets,
+)
 from autonomy.planning.params import LocalLineParams, PlanningParams
 from autonomy.planning.path import plan_path
 from autonomy.vehicle.params import VehicleParams
@@ -316,3 +322,26 @@ def test_cut_turns_keep_the_previous_line_for_race_stitch_m():
     # past stitch_m the centre path's line is its own again
     later = previous[(previous[:, 0] > car[0] + p.local_line.stitch_m + 1.0) & (previous[:, 0] < car[0] + 3.0)]
     assert len(later) and float(np.max(point_distances(later, centre.xy))) > 0.05
+
+
+def test_menger_gradient_matches_central_differences():
+    """The Gauss-Newton step's analytic curvature derivatives equal the curvature's numerical ones, on random
+    triples and on a straight line (where the derivative is the second difference over the spacing squared)."""
+    rng = np.random.default_rng(3)
+    a, b, c = rng.normal(size=(3, 200, 2)) * 3.0
+    n = rng.normal(size=(3, 200, 2))
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    got = _menger_gradient(a, b, c, n[0], n[1], n[2])
+    eps = 1e-6
+    moved = [(a, 0), (b, 1), (c, 2)]
+    for (point, k), g in zip(moved, got, strict=True):
+        plus = [a, b, c]
+        minus = [a, b, c]
+        plus[k] = point + eps * n[k]
+        minus[k] = point - eps * n[k]
+        fd = (_menger(*plus) - _menger(*minus)) / (2 * eps)
+        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-6)
+    line = np.array([[0.0, 0.0]]), np.array([[1.5, 0.0]]), np.array([[3.0, 0.0]])
+    up = np.array([[0.0, 1.0]])
+    ja, jb, jc = _menger_gradient(*line, up, up, up)
+    np.testing.assert_allclose([ja[0], jb[0], jc[0]], np.array([1.0, -2.0, 1.0]) / 1.5**2)
