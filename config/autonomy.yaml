@@ -37,7 +37,7 @@ control:
   rate_hz: 50.0
   pure_pursuit: {lookahead_min_m: 2.5, lookahead_gain_s: 0.35, lookahead_max_m: 4.5, curve_offset_m: 0.25, lookahead_floor_m: 2.5}
   speed_pid: {kp: 400.0, ki: 80.0, kd: 0.0, integral_limit_nm: 300.0, hold_brake: 0.3, traction_share: 0.9}
-  mpc: {horizon: 20, dt_s: 0.05, q_lateral: 10.0, q_heading: 5.0, q_steer: 1.0, r_steer_rate: 0.5, terminal_weight: 5.0,
+  mpc: {horizon: 20, dt_s: 0.05, q_lateral: 10.0, q_heading: 30.0, q_steer: 1.0, r_steer_rate: 0.5, terminal_weight: 5.0,
     min_speed_mps: 2.0, tyre_stiffness: origin}
   path_max_age_s: 0.5
   pose_max_age_s: 0.1

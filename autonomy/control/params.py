@@ -45,7 +45,7 @@ class MpcParams(Params):
     horizon: int = param(20, 5, 100, "", "prediction steps")
     dt_s: float = param(0.05, 0.01, 0.2, "s", "prediction step")
     q_lateral: float = param(10.0, 0.0, 1e4, "1/m^2", "weight of the lateral error", tunable=True)
-    q_heading: float = param(5.0, 0.0, 1e4, "1/rad^2", "weight of the heading error", tunable=True)
+    q_heading: float = param(30.0, 0.0, 1e4, "1/rad^2", "weight of the heading error", tunable=True)
     q_steer: float = param(1.0, 0.0, 1e4, "1/rad^2", "weight of the steering off its steady-state value")
     r_steer_rate: float = param(0.5, 1e-4, 1e4, "s^2/rad^2", "weight of the steering rate", tunable=True)
     terminal_weight: float = param(5.0, 1.0, 100.0, "", "factor on the last step's errors")
