@@ -282,7 +282,8 @@ _RULE_DEFAULTS: dict[Mission, dict[str, float | int | str]] = {
     Mission.SKIDPAD: {"laps": 4, "start_line_m": 15.0, "stop_after_finish_m": 12.0, "max_speed_mps": 12.0},
     # autocross: no speed rule; the map is never known, so planning.max_speed_mps caps it
     Mission.AUTOCROSS: {"laps": 1, "start_line_m": 6.0, "stop_after_finish_m": 12.0, "max_speed_mps": 30.0},
-    Mission.TRACKDRIVE: {"laps": 10, "start_line_m": 6.0, "stop_after_finish_m": 12.0, "max_speed_mps": 20.0},
+    # trackdrive: no speed rule either; the car's top speed on the known raceline
+    Mission.TRACKDRIVE: {"laps": 10, "start_line_m": 6.0, "stop_after_finish_m": 12.0, "max_speed_mps": 30.0},
     Mission.EBS_TEST: {
         "laps": 0,
         "start_line_m": 0.0,
